@@ -1,0 +1,1 @@
+"""Framework-free foundations: errors, configs, schedules, seeding, return math."""

@@ -1,0 +1,63 @@
+"""The seam between the Trainer (owns the loop) and an algorithm (owns its learning).
+
+An algorithm is any class with this shape; it never steps environments, logs, evaluates or
+writes checkpoints itself. Acting and learning meet only through `act` / `observe` /
+`update`, so bonus modules, constraints and remote env-runners can hook in between.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+
+
+@dataclass
+class Transition:
+    """One vector-env step, every array with a leading `n_envs` axis.
+
+    `next_obs` is the true successor: where an episode ended it is the final observation
+    (gymnasium's `info["final_obs"]`), not the reset observation, so bootstrapping on
+    truncation uses V(s_T) and termination drops the bootstrap.
+    """
+
+    obs: Any
+    action: np.ndarray
+    reward: np.ndarray
+    next_obs: Any
+    terminated: np.ndarray
+    truncated: np.ndarray
+    infos: dict = field(default_factory=dict)
+
+    @property
+    def done(self) -> np.ndarray:
+        return self.terminated | self.truncated
+
+
+class Agent(Protocol):
+    name: ClassVar[str]
+    Config: ClassVar[type]
+    # Fields of the Trainer config this algorithm wants different by default (e.g. n_envs).
+    trainer_defaults: ClassVar[dict[str, Any]]
+    # Tabular learners log one metrics line per episode; deep ones one line per update.
+    per_episode_logging: ClassVar[bool]
+
+    def __init__(self, config: Any, obs_space: Any, action_space: Any, n_envs: int, seed: int): ...
+
+    @classmethod
+    def check_spaces(cls, obs_space: Any, action_space: Any) -> None:
+        """Raise EnvError naming the space when the algorithm cannot handle it."""
+
+    def act(self, obs: Any, deterministic: bool = False) -> np.ndarray:
+        """Batched actions for a batch of observations (greedy when deterministic)."""
+
+    def observe(self, transition: Transition) -> None:
+        """Take in one vector step of experience."""
+
+    def update(self) -> dict[str, float] | None:
+        """Learn if it is time to; return the update's diagnostics, else None."""
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
