@@ -1,0 +1,1 @@
+"""Algorithms: one file per family, each a config dataclass + networks + update rule."""

@@ -1,0 +1,46 @@
+"""The uniform-random policy: the baseline every learning claim must beat."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from rlplaybook.core.agent import Transition
+
+
+@dataclass
+class RandomConfig:
+    """No fields: the random policy learns nothing."""
+
+
+class RandomPolicy:
+    name = "random"
+    Config = RandomConfig
+    trainer_defaults: dict[str, Any] = {"total_steps": 10_000}
+    per_episode_logging = False
+
+    def __init__(self, config, obs_space, action_space, n_envs: int, seed: int) -> None:
+        self.config, self.obs_space, self.action_space = config, obs_space, action_space
+        self.action_space.seed(seed)
+
+    @classmethod
+    def check_spaces(cls, obs_space, action_space) -> None:
+        pass  # any space can be sampled
+
+    def act(self, obs, deterministic: bool = False) -> np.ndarray:
+        n = len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
+        return np.stack([self.action_space.sample() for _ in range(n)])
+
+    def observe(self, transition: Transition) -> None:
+        pass
+
+    def update(self) -> None:
+        return None
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        pass

@@ -1,0 +1,253 @@
+"""`rlplaybook` command line: parses, calls experiment/, prints. No logic lives here.
+
+Bad input of any kind exits with status 2 and one line on stderr naming the bad value and
+what is allowed; nothing is written before the input has been validated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+from rlplaybook.core.config import describe, parse_set_args
+from rlplaybook.core.errors import RLPlaybookError
+
+TRAIN_EXAMPLE = "rlplaybook train ppo --env CartPole-v1 --steps 100000 --set lr=3e-4"
+
+
+class OneLineParser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse prints usage + message; we want one line
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def field_table(cfg_cls: type, title: str) -> str:
+    rows = describe(cfg_cls)
+    width = max((len(r[0]) for r in rows), default=10)
+    lines = [f"{title}:"]
+    for name, tp, default, help_ in rows:
+        lines.append(f"  {name:<{width}}  {tp:<18} default {default:<12} {help_}")
+    return "\n".join(lines)
+
+
+def train_epilog(argv: Sequence[str]) -> str:
+    from rlplaybook.algos.registry import algorithm_names, get_algorithm
+    from rlplaybook.experiment.trainer import TrainerConfig
+
+    parts = [field_table(TrainerConfig, "trainer fields (every algorithm; --set key=value)")]
+    named = [a for a in argv if a in algorithm_names()]
+    if named:
+        cls = get_algorithm(named[0])
+        parts.append(field_table(cls.Config, f"{named[0]} fields (--set key=value)"))
+    else:
+        parts.append("algorithms: " + ", ".join(algorithm_names())
+                     + "\n  `rlplaybook train ALGO --help` lists that algorithm's fields")
+    parts.append(f"example: {TRAIN_EXAMPLE}")
+    return "\n\n".join(parts)
+
+
+def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
+    parser = OneLineParser(prog="rlplaybook", description="The reinforcement-learning playbook.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+    raw = argparse.RawDescriptionHelpFormatter
+    wants_help = "-h" in argv or "--help" in argv
+
+    p = sub.add_parser("train", help="train an agent into a run directory", formatter_class=raw,
+                       epilog=train_epilog(argv) if wants_help and argv[:1] == ["train"] else None)
+    p.add_argument("algo", nargs="?", help="algorithm name (see `rlplaybook list algos`)")
+    p.add_argument("--env", help="gymnasium env id")
+    p.add_argument("--seed", type=int, help="seed (trainer field `seed`)")
+    p.add_argument("--steps", type=int, help="env steps (trainer field `total_steps`)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field (repeatable)")
+    p.add_argument("--config", help="YAML file of config fields")
+    p.add_argument("--run-dir", help="where to write the run (default runs/ALGO-ENV-sSEED-TIME)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue RUN_DIR from its last checkpoint")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    p = sub.add_parser("eval", help="reload a run's agent and evaluate it greedily")
+    p.add_argument("run_dir")
+    p.add_argument("--episodes", type=int, help="episodes (default: the run's eval_episodes)")
+    p.add_argument("--checkpoint", help="a checkpoint file (default: the latest)")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("solve", help="dynamic programming on an env that exposes P",
+                       formatter_class=raw,
+                       epilog=_solve_epilog() if wants_help and argv[:1] == ["solve"] else None)
+    p.add_argument("method", help="value-iteration or policy-iteration")
+    p.add_argument("--env", required=True)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("bandit", help="k-armed bandit testbed, averaged over runs",
+                       formatter_class=raw,
+                       epilog=_bandit_epilog() if wants_help and argv[:1] == ["bandit"] else None)
+    p.add_argument("--agent", required=True)
+    p.add_argument("--arms", type=int, default=10)
+    p.add_argument("--runs", type=int, default=2000)
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--nonstationary", action="store_true", help="q* takes a random walk")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--out", help="plot file (default bandit-AGENT.png)")
+    p.add_argument("--json", action="store_true", help="print average_reward and optimal_action")
+
+    p = sub.add_parser("plot", help="learning curves of runs with a 95%% CI band")
+    p.add_argument("run_dirs", nargs="+")
+    p.add_argument("--out", help="PNG file (default RUN_DIR/curve.png)")
+    p.add_argument("--key", help="metric to plot (default: the return)")
+    p.add_argument("--x", default="steps", help="x axis: steps or episodes (default steps)")
+    p.add_argument("--label")
+
+    p = sub.add_parser("list", help="list algorithms, envs or presets")
+    p.add_argument("what", nargs="?", default="algos", help="algos, envs or presets")
+
+    p = sub.add_parser("probe", help="run an algorithm on every probe env, report pass/fail")
+    p.add_argument("algo")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    return parser
+
+
+def _solve_epilog() -> str:
+    from rlplaybook.experiment.solve import SolveConfig
+
+    return field_table(SolveConfig, "fields (--set key=value)")
+
+
+def _bandit_epilog() -> str:
+    from rlplaybook.tabular.bandits import BANDIT_AGENTS
+
+    return "\n\n".join(field_table(cfg, f"agent {name!r} fields") for name, cfg in
+                       BANDIT_AGENTS.items())
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from rlplaybook.experiment import run
+
+    sets = parse_set_args(args.set)
+    if args.resume:
+        if args.algo or args.env or sets or args.config or args.seed is not None:
+            raise RLPlaybookError("--resume takes only --steps (the run's config.yaml holds the rest)")
+        summary, run_dir = run.resume(args.resume, total_steps=args.steps)
+    else:
+        spec = run.resolve(args.algo, args.env, args.config, sets,
+                           {"seed": args.seed, "total_steps": args.steps})
+        summary, run_dir = run.train(spec, args.run_dir, overwrite=args.overwrite)
+    _print_result({**summary, "run_dir": run_dir}, args.json)
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from rlplaybook.experiment.run import evaluate_run
+
+    _print_result(evaluate_run(args.run_dir, args.episodes, args.checkpoint), args.json)
+    return 0
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    from rlplaybook.experiment.solve import solve
+
+    result = solve(args.method, args.env, parse_set_args(args.set))
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"{args.method} on {args.env}: {result['iterations']} iterations")
+        print("V      =", " ".join(f"{v:.3f}" for v in result["V"]))
+        print("policy =", " ".join(str(a) for a in result["policy"]))
+    return 0
+
+
+def cmd_bandit(args: argparse.Namespace) -> int:
+    from rlplaybook.experiment.solve import bandit
+
+    result = bandit(args.agent, args.arms, args.runs, args.steps, args.seed,
+                    args.nonstationary, parse_set_args(args.set),
+                    None if args.json else (args.out or f"bandit-{args.agent}.png"))
+    if args.json:
+        print(json.dumps({k: result[k] for k in ("average_reward", "optimal_action")}))
+    else:
+        print(f"average reward (last 100 steps): {sum(result['average_reward'][-100:]) / 100:.4f}")
+        print(f"optimal action (last 100 steps): {sum(result['optimal_action'][-100:]) / 100:.4f}")
+        print(f"plot: {result['plot']}")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    import os
+
+    from rlplaybook.experiment.plots import plot_runs
+
+    out = args.out or os.path.join(args.run_dirs[0], "curve.png")
+    print(plot_runs(args.run_dirs, out, key=args.key, x=args.x, label=args.label))
+    return 0
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from rlplaybook.algos.registry import algorithm_names
+    from rlplaybook.core.errors import ConfigError, unknown
+
+    if args.what == "algos":
+        print("\n".join(algorithm_names()))
+    elif args.what == "envs":
+        import gymnasium as gym
+
+        from rlplaybook.envs.make import register_envs
+
+        register_envs()
+        print("\n".join(sorted(gym.registry)))
+    elif args.what == "presets":
+        from importlib import resources
+
+        root = resources.files("rlplaybook.presets")
+        for algo_dir in sorted(p for p in root.iterdir() if p.is_dir() and p.name != "__pycache__"):
+            for f in sorted(algo_dir.iterdir()):
+                if f.name.endswith(".yaml"):
+                    print(f"{algo_dir.name}  {f.name[:-5].replace('__', '/')}")
+    else:
+        raise ConfigError(unknown("list topic", args.what, ["algos", "envs", "presets"]))
+    return 0
+
+
+def cmd_probe(args: argparse.Namespace) -> int:
+    from rlplaybook.experiment.probe import run_probes
+
+    results = run_probes(args.algo, seed=args.seed)
+    if args.json:
+        print(json.dumps(results, indent=2))
+    else:
+        for r in results:
+            mark = "PASS" if r["passed"] else "FAIL"
+            print(f"{mark}  {r['probe']:<40} return {r['return']:.3f} (needs {r['criterion']})")
+    return 0 if all(r["passed"] for r in results) else 1
+
+
+COMMANDS = {"train": cmd_train, "eval": cmd_eval, "solve": cmd_solve, "bandit": cmd_bandit,
+            "plot": cmd_plot, "list": cmd_list, "probe": cmd_probe}
+
+
+def _print_result(result: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(result, indent=2))
+        return
+    for key, value in result.items():
+        print(f"{key:<24} {value:.6g}" if isinstance(value, float) else f"{key:<24} {value}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = build_parser(argv).parse_args(argv)
+        return COMMANDS[args.command](args)
+    except RLPlaybookError as exc:
+        print(f"rlplaybook: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("rlplaybook: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,67 @@
+"""Build single and vector envs from an id, with clear errors for unknown ids.
+
+Vector envs run gymnasium's SAME_STEP autoreset, set explicitly: when an episode ends the
+returned observation is already the reset one and the true final observation sits in
+`info["final_obs"]`. The Trainer swaps it back in before the agent sees the transition, so
+truncated episodes bootstrap from V(s_T). (gymnasium 1.0 changed the default to NEXT_STEP,
+which silently broke bootstrapping in libraries that assumed the old behaviour.)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+from gymnasium.vector import AutoresetMode
+
+from rlplaybook.core.errors import EnvError, unknown
+
+OUR_ENVS = {
+    "rlplaybook/GridWorld-v0": ("rlplaybook.envs.gridworld:GridWorldEnv", 200),
+    "rlplaybook/Chain-v0": ("rlplaybook.envs.chain:ChainEnv", 200),
+}
+
+
+def register_envs() -> None:
+    """Register our own envs with gymnasium (idempotent)."""
+    for env_id, (entry_point, max_steps) in OUR_ENVS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps)
+    try:
+        from rlplaybook.envs.probes import register_probes
+    except ImportError:  # probes module not built yet
+        return
+    register_probes()
+
+
+def check_env_id(env_id: str) -> None:
+    register_envs()
+    if env_id not in gym.registry:
+        raise EnvError(unknown("env id", env_id, gym.registry.keys(), limit=12))
+
+
+def make_env(env_id: str, env_kwargs: dict[str, Any] | None = None, **make_kwargs) -> gym.Env:
+    check_env_id(env_id)
+    try:
+        return gym.make(env_id, **(env_kwargs or {}), **make_kwargs)
+    except TypeError as exc:  # a bad keyword reaches the env's __init__
+        raise EnvError(f"env {env_id!r} rejected env_kwargs {env_kwargs!r}: {exc}") from None
+
+
+def make_vec_env(
+    env_id: str,
+    n_envs: int,
+    env_kwargs: dict[str, Any] | None = None,
+    vectorization: str = "sync",
+) -> gym.vector.VectorEnv:
+    """n_envs copies of env_id in one Sync- or AsyncVectorEnv with SAME_STEP autoreset."""
+    check_env_id(env_id)
+    if vectorization not in ("sync", "async"):
+        raise EnvError(unknown("vectorization", vectorization, ["sync", "async"]))
+    kwargs = dict(env_kwargs or {})
+    fns = [lambda: gym.make(env_id, **kwargs) for _ in range(n_envs)]
+    cls = gym.vector.SyncVectorEnv if vectorization == "sync" else gym.vector.AsyncVectorEnv
+    try:
+        return cls(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+    except TypeError as exc:
+        raise EnvError(f"env {env_id!r} rejected env_kwargs {env_kwargs!r}: {exc}") from None

@@ -1,0 +1,1 @@
+"""The experiment layer: the Trainer loop, evaluation, checkpoints, run directories, plots."""

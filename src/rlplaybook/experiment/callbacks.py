@@ -1,0 +1,79 @@
+"""Callbacks fire on env-step boundaries: the Trainer asks each for its next due step, so
+the hot loop does one integer comparison per step, not one call per callback."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from rlplaybook.experiment.trainer import Trainer
+
+
+class Callback:
+    def on_start(self, trainer: Trainer) -> None:
+        pass
+
+    def next_due(self, trainer: Trainer) -> int | None:
+        """Env step at which `on_steps` must next run (None: never)."""
+        return None
+
+    def on_steps(self, trainer: Trainer) -> None:
+        pass
+
+    def on_end(self, trainer: Trainer) -> None:
+        pass
+
+
+class Periodic(Callback):
+    """Runs `fire` every `every` env steps (0 disables the periodic part)."""
+
+    def __init__(self, every: int) -> None:
+        self.every = every
+        self._due: int | None = None
+
+    def on_start(self, trainer: Trainer) -> None:
+        self._due = (trainer.steps // self.every + 1) * self.every if self.every > 0 else None
+
+    def next_due(self, trainer: Trainer) -> int | None:
+        return self._due
+
+    def on_steps(self, trainer: Trainer) -> None:
+        if self._due is not None and trainer.steps >= self._due:
+            self.fire(trainer)
+            self._due = (trainer.steps // self.every + 1) * self.every
+
+    def fire(self, trainer: Trainer) -> None:
+        raise NotImplementedError
+
+
+class EvalCallback(Periodic):
+    """Greedy evaluation every `every` steps and once at the end; optionally stops the run
+    when the evaluation mean reaches `stop_at_return`."""
+
+    def __init__(self, every: int, stop_at_return: float | None = None) -> None:
+        super().__init__(every)
+        self.stop_at_return = stop_at_return
+        self._evaluated_at = -1
+
+    def fire(self, trainer: Trainer) -> None:
+        result = trainer.evaluate()
+        self._evaluated_at = trainer.steps
+        if self.stop_at_return is not None and result["eval/return_mean"] >= self.stop_at_return:
+            trainer.stop_reason = (
+                f"eval/return_mean {result['eval/return_mean']:.4g} reached "
+                f"stop_at_return {self.stop_at_return:g} at step {trainer.steps}"
+            )
+
+    def on_end(self, trainer: Trainer) -> None:
+        if self._evaluated_at != trainer.steps:
+            trainer.evaluate()
+
+
+class CheckpointCallback(Periodic):
+    """A step checkpoint every `every` steps and final.pt at the end."""
+
+    def fire(self, trainer: Trainer) -> None:
+        trainer.save_checkpoint()
+
+    def on_end(self, trainer: Trainer) -> None:
+        trainer.save_checkpoint(final=True)

@@ -1,0 +1,67 @@
+"""Greedy evaluation on a separate vector env with fixed seeds, so every evaluation of a
+run sees the same start states and differences between evaluations are the agent's."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rlplaybook.envs.make import make_vec_env
+
+MAX_EVAL_STEPS = 1_000_000
+EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share seeds with training ones
+
+
+def eval_seed(seed: int) -> int:
+    return seed + EVAL_SEED_OFFSET
+
+
+def evaluate(
+    agent: Any,
+    env_id: str,
+    episodes: int,
+    seed: int,
+    env_kwargs: dict | None = None,
+    max_parallel: int = 8,
+) -> dict[str, float]:
+    k = min(episodes, max_parallel)
+    quota = np.array([episodes // k + (i < episodes % k) for i in range(k)])
+    envs = make_vec_env(env_id, k, env_kwargs)
+    try:
+        obs, _ = envs.reset(seed=seed)
+        returns: list[float] = []
+        lengths: list[int] = []
+        successes: list[float] = []
+        finished = np.zeros(k, dtype=np.int64)
+        ep_return = np.zeros(k)
+        ep_length = np.zeros(k, dtype=np.int64)
+        for _ in range(MAX_EVAL_STEPS):
+            action = agent.act(obs, deterministic=True)
+            obs, reward, terminated, truncated, info = envs.step(action)
+            ep_return += reward
+            ep_length += 1
+            for i in np.flatnonzero(terminated | truncated):
+                if finished[i] < quota[i]:
+                    returns.append(float(ep_return[i]))
+                    lengths.append(int(ep_length[i]))
+                    final_info = info.get("final_info", {})
+                    if "is_success" in final_info:
+                        successes.append(float(final_info["is_success"][i]))
+                    finished[i] += 1
+                ep_return[i] = 0.0
+                ep_length[i] = 0
+            if (finished >= quota).all():
+                break
+    finally:
+        envs.close()
+    r = np.asarray(returns)
+    out = {
+        "eval/return_mean": float(r.mean()) if r.size else float("nan"),
+        "eval/return_std": float(r.std()) if r.size else float("nan"),
+        "eval/len_mean": float(np.mean(lengths)) if lengths else float("nan"),
+        "eval/episodes": int(r.size),
+    }
+    if successes:
+        out["eval/success_rate"] = float(np.mean(successes))
+    return out

@@ -1,0 +1,52 @@
+"""Nature-DQN convolutional trunk for uint8 image observations.
+
+Mnih et al. 2015: conv 32x8x8/4, 64x4x4/2, 64x3x3/1, then a 512-unit linear layer, ReLU
+throughout. Frames smaller than 36 pixels (MiniGrid-style views) cannot survive those
+strides, so they get two 3x3 stride-1 convolutions instead.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from rlplaybook.envs.wrappers import channel_axis
+from rlplaybook.nets.mlp import HIDDEN_GAIN, orthogonal_init
+
+NATURE_MIN_SIDE = 36  # smallest side the 8/4, 4/2, 3/1 stack maps to at least 1x1
+
+
+class NatureCNN(nn.Module):
+    """[B,C,H,W] or [B,H,W,C] uint8 -> [B, features_dim], pixels scaled by 1/255."""
+
+    def __init__(self, obs_shape: tuple[int, ...], features_dim: int = 512):
+        super().__init__()
+        self.channels_last = channel_axis(tuple(obs_shape)) == -1
+        if self.channels_last:
+            height, width, channels = obs_shape
+        else:
+            channels, height, width = obs_shape
+        if min(height, width) >= NATURE_MIN_SIDE:
+            convs = [(32, 8, 4), (64, 4, 2), (64, 3, 1)]
+        else:
+            convs = [(16, 3, 1), (32, 3, 1)] if min(height, width) >= 5 else [(32, 1, 1)]
+        layers: list[nn.Module] = []
+        in_ch = channels
+        for out_ch, kernel, stride in convs:
+            conv = nn.Conv2d(in_ch, out_ch, kernel, stride)
+            layers += [orthogonal_init(conv, HIDDEN_GAIN), nn.ReLU()]
+            in_ch = out_ch
+        layers.append(nn.Flatten())
+        self.convs = nn.Sequential(*layers)
+        with torch.no_grad():
+            n_flat = self.convs(torch.zeros(1, channels, height, width)).shape[1]
+        self.linear = nn.Sequential(
+            orthogonal_init(nn.Linear(n_flat, features_dim), HIDDEN_GAIN), nn.ReLU()
+        )
+        self.out_dim = features_dim
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs.float() * (1.0 / 255.0)
+        if self.channels_last:
+            x = x.permute(0, 3, 1, 2)
+        return self.linear(self.convs(x))
