@@ -8,9 +8,10 @@ chosen by its role: 0.01 for a policy head (near-uniform first policy), 1.0 for 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from rlplaybook.core.errors import ConfigError, unknown
@@ -22,6 +23,15 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
     "gelu": nn.GELU,
     "silu": nn.SiLU,
     "leaky_relu": nn.LeakyReLU,
+}
+# the same activations as plain functions, for MLP.forward's functional loop
+ACTIVATION_FUNCTIONS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
+    "tanh": torch.tanh,
+    "relu": torch.relu,
+    "elu": F.elu,
+    "gelu": F.gelu,
+    "silu": F.silu,
+    "leaky_relu": F.leaky_relu,
 }
 
 HIDDEN_GAIN = math.sqrt(2.0)
@@ -47,7 +57,9 @@ class MLP(nn.Sequential):
     """Linear -> [LayerNorm] -> activation per hidden size, then an optional output Linear.
 
     `out_dim=None` makes a trunk whose output is the last hidden layer (`self.out_dim` says
-    its width either way). A plain nn.Sequential: the cheapest container to call per step.
+    its width either way). The layers sit in an nn.Sequential (state-dict keys, printing),
+    but forward runs them as functional calls: with batches of 8, nn.Module.__call__'s
+    bookkeeping costs more than the matrix products themselves.
     """
 
     def __init__(
@@ -61,21 +73,30 @@ class MLP(nn.Sequential):
     ):
         act = activation_class(activation)
         layers: list[nn.Module] = []
+        # (linear, layer_norm or None, activation or None) per layer, read by forward
+        plan: list[tuple[nn.Linear, nn.LayerNorm | None, Callable | None]] = []
         width = in_dim
         for size in hidden_sizes:
-            layers.append(orthogonal_init(nn.Linear(width, size), HIDDEN_GAIN))
-            if layer_norm:
-                layers.append(nn.LayerNorm(size))
-            layers.append(act())
+            linear = orthogonal_init(nn.Linear(width, size), HIDDEN_GAIN)
+            norm = nn.LayerNorm(size) if layer_norm else None
+            layers += [linear] + ([norm] if norm is not None else []) + [act()]
+            plan.append((linear, norm, ACTIVATION_FUNCTIONS[activation]))
             width = size
         if out_dim is not None:
-            layers.append(orthogonal_init(nn.Linear(width, out_dim), output_gain))
+            linear = orthogonal_init(nn.Linear(width, out_dim), output_gain)
+            layers.append(linear)
+            plan.append((linear, None, None))
             width = out_dim
         super().__init__(*layers)
+        self.plan = plan  # a plain list: the modules stay registered once, via Sequential
         self.in_dim = in_dim
         self.out_dim = width
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        for layer in self:
-            x = layer(x)
+        for linear, norm, act in self.plan:
+            x = F.linear(x, linear.weight, linear.bias)
+            if norm is not None:
+                x = F.layer_norm(x, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
+            if act is not None:
+                x = act(x)
         return x

@@ -1,0 +1,150 @@
+"""Action distributions, each with `sample`, `log_prob`, `entropy` and `mode`.
+
+Plain classes over tensors rather than torch.distributions: no argument validation and no
+lazy-property machinery on the per-step path. All take a batch: log_prob and entropy return
+[B] (summed over action dimensions).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+# Large but finite: exp() underflows to exactly 0 while 0 * MASKED_LOGIT stays 0 (with -inf
+# the entropy's p log p would be nan).
+MASKED_LOGIT = -1e8
+LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+LOG_2 = math.log(2.0)
+# atanh is evaluated on actions clamped this far inside the bounds (float32-representable)
+TANH_CLAMP = 1.0 - 1e-6
+
+
+class Categorical:
+    """Softmax over the last axis of `logits`, optionally restricted by a boolean `mask`
+    (True = allowed): masked logits become MASKED_LOGIT, so they are never sampled, and the
+    entropy is over the valid actions only."""
+
+    def __init__(self, logits: torch.Tensor, mask: torch.Tensor | None = None):
+        if mask is not None:
+            logits = logits.masked_fill(~mask, MASKED_LOGIT)
+        self.mask = mask
+        self.logits = logits - logits.logsumexp(-1, keepdim=True)  # normalised log-probs
+
+    @property
+    def probs(self) -> torch.Tensor:
+        return self.logits.exp()
+
+    def sample(self) -> torch.Tensor:
+        # Gumbel-max in its exponential form: argmax_i p_i / E_i with E_i ~ Exp(1)
+        noise = torch.empty_like(self.logits).exponential_()
+        return (self.logits.exp() / noise).argmax(-1)
+
+    def log_prob(self, actions: torch.Tensor) -> torch.Tensor:
+        return self.logits.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
+
+    def entropy(self) -> torch.Tensor:
+        p_log_p = self.logits.exp() * self.logits
+        if self.mask is not None:
+            p_log_p = torch.where(self.mask, p_log_p, 0.0)
+        return -p_log_p.sum(-1)
+
+    def mode(self) -> torch.Tensor:
+        return self.logits.argmax(-1)
+
+
+class MultiCategorical(Categorical):
+    """Independent categoricals, logits [B, K, n_max] (shorter ones padded with MASKED_LOGIT
+    by the head); actions are [B, K], log_prob and entropy sum over the K components."""
+
+    def log_prob(self, actions: torch.Tensor) -> torch.Tensor:
+        return super().log_prob(actions).sum(-1)
+
+    def entropy(self) -> torch.Tensor:
+        return super().entropy().sum(-1)
+
+
+class DiagGaussian:
+    """Independent normals N(mean, exp(log_std)^2); log_std broadcasts (state-independent)."""
+
+    def __init__(self, mean: torch.Tensor, log_std: torch.Tensor):
+        self.mean = mean
+        self.log_std = log_std
+        self.std = log_std.exp()
+
+    def rsample(self) -> torch.Tensor:
+        """Reparameterised sample: gradients flow into mean and log_std."""
+        return self.mean + self.std * torch.randn_like(self.mean)
+
+    def sample(self) -> torch.Tensor:
+        return self.rsample().detach()
+
+    def log_prob(self, actions: torch.Tensor) -> torch.Tensor:
+        z = (actions - self.mean) / self.std
+        return (-0.5 * z * z - self.log_std - LOG_SQRT_2PI).sum(-1)
+
+    def entropy(self) -> torch.Tensor:
+        per_dim = 0.5 + LOG_SQRT_2PI + self.log_std
+        return per_dim.expand_as(self.mean).sum(-1)
+
+    def mode(self) -> torch.Tensor:
+        return self.mean
+
+
+def log_one_minus_tanh_sq(u: torch.Tensor) -> torch.Tensor:
+    """log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), finite for any u."""
+    return 2.0 * (LOG_2 - u - F.softplus(-2.0 * u))
+
+
+class SquashedGaussian:
+    """a = center + scale * tanh(u), u ~ N(mean, std^2): bounded actions (seed §Policy
+    Gradients: "squash by tanh ... and correct the log-prob").
+
+    log pi(a) = log N(u) - sum log(1 - tanh(u)^2) - sum log(scale)   (change of variables)
+    """
+
+    def __init__(
+        self,
+        mean: torch.Tensor,
+        log_std: torch.Tensor,
+        center: torch.Tensor,
+        scale: torch.Tensor,
+    ):
+        self.normal = DiagGaussian(mean, log_std)
+        self.center = center
+        self.scale = scale
+        self.log_scale_sum = scale.log().sum()
+
+    def squash(self, u: torch.Tensor) -> torch.Tensor:
+        return self.center + self.scale * torch.tanh(u)
+
+    def log_prob_pre_squash(self, u: torch.Tensor) -> torch.Tensor:
+        correction = log_one_minus_tanh_sq(u).sum(-1)
+        return self.normal.log_prob(u) - correction - self.log_scale_sum
+
+    def rsample_with_log_prob(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(action, log_prob) from one reparameterised draw, exact (no atanh round trip): the
+        form SAC wants."""
+        u = self.normal.rsample()
+        return self.squash(u), self.log_prob_pre_squash(u)
+
+    def rsample(self) -> torch.Tensor:
+        return self.squash(self.normal.rsample())
+
+    def sample(self) -> torch.Tensor:
+        return self.rsample().detach()
+
+    def log_prob(self, actions: torch.Tensor) -> torch.Tensor:
+        """Log-density of bounded actions, inverting the squash (atanh of a clamped value, so
+        actions on the bounds get a large finite density rather than inf)."""
+        unit = ((actions - self.center) / self.scale).clamp(-TANH_CLAMP, TANH_CLAMP)
+        return self.log_prob_pre_squash(torch.atanh(unit))
+
+    def entropy(self) -> torch.Tensor:
+        """No closed form after tanh: a one-sample estimate -log pi(a), a ~ pi (unbiased, and
+        differentiable through the reparameterised draw)."""
+        return -self.rsample_with_log_prob()[1]
+
+    def mode(self) -> torch.Tensor:
+        return self.squash(self.normal.mean)
