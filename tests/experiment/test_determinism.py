@@ -11,7 +11,7 @@ WALL_CLOCK = {"time/wall_clock", "time/fps"}
 
 CASES = {
     "random": ("CartPole-v1", 2_000, {}),
-    "q-learning": ("CliffWalking-v1", 3_000, {}),
+    "q-learning": ("FrozenLake-v1", 3_000, {}),
     "ppo": ("CartPole-v1", 4_096, {"n_steps": 64, "n_epochs": 2}),
     "a2c": ("CartPole-v1", 2_000, {}),
     "reinforce": ("CartPole-v1", 3_000, {}),

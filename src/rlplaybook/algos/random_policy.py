@@ -21,7 +21,8 @@ class RandomPolicy:
     trainer_defaults: dict[str, Any] = {"total_steps": 10_000}
     per_episode_logging = False
 
-    def __init__(self, config, obs_space, action_space, n_envs: int, seed: int) -> None:
+    def __init__(self, config, obs_space, action_space, n_envs: int, seed: int,
+                 total_steps: int = 0) -> None:
         self.config, self.obs_space, self.action_space = config, obs_space, action_space
         self.action_space.seed(seed)
 

@@ -11,11 +11,14 @@ ALGORITHMS: dict[str, str] = {
     "random": "rlplaybook.algos.random_policy:RandomPolicy",
     "td0": "rlplaybook.tabular.learners:TD0",
     "q-learning": "rlplaybook.tabular.learners:QLearning",
-    "sarsa": "rlplaybook.tabular.learners:SARSA",
-    "expected-sarsa": "rlplaybook.tabular.learners:ExpectedSARSA",
+    "sarsa": "rlplaybook.tabular.learners:Sarsa",
+    "expected-sarsa": "rlplaybook.tabular.learners:ExpectedSarsa",
     "reinforce": "rlplaybook.algos.reinforce:REINFORCE",
     "a2c": "rlplaybook.algos.a2c:A2C",
     "ppo": "rlplaybook.algos.ppo:PPO",
+    "dqn": "rlplaybook.algos.dqn:DQN",
+    "sac": "rlplaybook.algos.sac:SAC",
+    "td3": "rlplaybook.algos.td3:TD3",
 }
 
 

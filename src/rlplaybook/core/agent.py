@@ -43,7 +43,11 @@ class Agent(Protocol):
     # Tabular learners log one metrics line per episode; deep ones one line per update.
     per_episode_logging: ClassVar[bool]
 
-    def __init__(self, config: Any, obs_space: Any, action_space: Any, n_envs: int, seed: int): ...
+    def __init__(
+        self, config: Any, obs_space: Any, action_space: Any, n_envs: int, seed: int,
+        total_steps: int = 0,
+    ) -> None:
+        """`total_steps` is the run's budget, for schedules that span the whole run."""
 
     @classmethod
     def check_spaces(cls, obs_space: Any, action_space: Any) -> None:

@@ -6,7 +6,6 @@ All functions are numpy-only. Arrays are time-major: shape [T] or [T, n_envs].
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
 
 
 def discounted_return(rewards, gamma: float) -> float:
@@ -16,11 +15,14 @@ def discounted_return(rewards, gamma: float) -> float:
 
 
 def reward_to_go(rewards, gamma: float) -> np.ndarray:
-    """G_t = r_{t+1} + gamma G_{t+1} for every t of one episode (a reversed IIR filter)."""
+    """G_t = r_{t+1} + gamma G_{t+1} for every t of one episode (axis 0 is time)."""
     rewards = np.asarray(rewards, dtype=np.float64)
-    if rewards.size == 0:
-        return rewards
-    return lfilter([1.0], [1.0, -gamma], rewards[::-1], axis=0)[::-1].copy()
+    out = np.empty_like(rewards)
+    running = np.zeros_like(rewards[0]) if rewards.size else 0.0
+    for t in range(len(rewards) - 1, -1, -1):  # a closed form via gamma^-t overflows
+        running = rewards[t] + gamma * running
+        out[t] = running
+    return out
 
 
 def td_target(reward, next_value, terminated, gamma: float):
@@ -57,3 +59,30 @@ def gae(
         running = deltas[t] + gamma * lam * not_done[t] * running
         adv[t] = running
     return adv, adv + values
+
+
+def n_step_return(rewards, terminated, dones, valid, gamma: float):
+    """Truncated n-step return over windows of consecutive steps -> (G, discount, last).
+
+    Inputs are [B, n]: row b holds the n steps that follow a sampled transition (column 0 is
+    the transition itself); `valid` is False for steps not stored yet (a prefix is True).
+    A window stops after the first done (termination or truncation: the next step belongs
+    to another episode) or at the last valid step, at offset `last` (m = last + 1 steps), so
+
+        G        = sum_{i < m} gamma^i r_{t+i}
+        discount = gamma^m (1 - terminated_{t+last})      (no bootstrap past a terminal state)
+
+    and the target is G + discount * V(s'_{t+last}), with s' the true successor there.
+    """
+    rewards = np.asarray(rewards, dtype=np.float64)
+    dones = np.asarray(dones, dtype=bool)
+    n = rewards.shape[1]
+    ended_before = np.cumsum(dones, axis=1) - dones  # episode ends strictly before step i
+    used = np.asarray(valid, dtype=bool) & (ended_before == 0)
+    powers = gamma ** np.arange(n)
+    returns = (rewards * powers * used).sum(axis=1)
+    steps_used = used.sum(axis=1)
+    last = steps_used - 1
+    last_terminated = np.asarray(terminated, dtype=bool)[np.arange(len(last)), last]
+    discount = gamma ** steps_used * (1.0 - last_terminated)
+    return returns, discount, last

@@ -84,6 +84,8 @@ class ReturnNormalizer:
         self.returns[np.asarray(dones, dtype=bool)] = 0.0
         return self.scale(rewards)
 
+    __call__ = normalize
+
     def scale(self, rewards) -> np.ndarray:
         """Scale without updating the statistics (evaluation, or re-scaling stored rewards)."""
         out = np.asarray(rewards, dtype=np.float64) / np.sqrt(self.return_stats.var + self.eps)

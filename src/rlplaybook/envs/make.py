@@ -19,6 +19,7 @@ from rlplaybook.core.errors import EnvError, unknown
 OUR_ENVS = {
     "rlplaybook/GridWorld-v0": ("rlplaybook.envs.gridworld:GridWorldEnv", 200),
     "rlplaybook/Chain-v0": ("rlplaybook.envs.chain:ChainEnv", 200),
+    "rlplaybook/BitFlip-v0": ("rlplaybook.envs.bitflip:BitFlipEnv", None),
 }
 
 
@@ -53,12 +54,18 @@ def make_vec_env(
     n_envs: int,
     env_kwargs: dict[str, Any] | None = None,
     vectorization: str = "sync",
+    default_time_limit: int | None = None,
 ) -> gym.vector.VectorEnv:
-    """n_envs copies of env_id in one Sync- or AsyncVectorEnv with SAME_STEP autoreset."""
+    """n_envs copies of env_id in one Sync- or AsyncVectorEnv with SAME_STEP autoreset.
+
+    `default_time_limit` truncates episodes of envs that register no limit of their own
+    (CliffWalking has none, so a greedy policy that walks in circles would never end)."""
     check_env_id(env_id)
     if vectorization not in ("sync", "async"):
         raise EnvError(unknown("vectorization", vectorization, ["sync", "async"]))
     kwargs = dict(env_kwargs or {})
+    if default_time_limit is not None and gym.spec(env_id).max_episode_steps is None:
+        kwargs["max_episode_steps"] = default_time_limit
     fns = [lambda: gym.make(env_id, **kwargs) for _ in range(n_envs)]
     cls = gym.vector.SyncVectorEnv if vectorization == "sync" else gym.vector.AsyncVectorEnv
     try:

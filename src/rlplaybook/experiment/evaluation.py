@@ -9,7 +9,8 @@ import numpy as np
 
 from rlplaybook.envs.make import make_vec_env
 
-MAX_EVAL_STEPS = 1_000_000
+# an evaluation episode of an env without its own time limit ends here
+EVAL_TIME_LIMIT = 10_000
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share seeds with training ones
 
 
@@ -27,7 +28,7 @@ def evaluate(
 ) -> dict[str, float]:
     k = min(episodes, max_parallel)
     quota = np.array([episodes // k + (i < episodes % k) for i in range(k)])
-    envs = make_vec_env(env_id, k, env_kwargs)
+    envs = make_vec_env(env_id, k, env_kwargs, default_time_limit=EVAL_TIME_LIMIT)
     try:
         obs, _ = envs.reset(seed=seed)
         returns: list[float] = []
@@ -36,7 +37,7 @@ def evaluate(
         finished = np.zeros(k, dtype=np.int64)
         ep_return = np.zeros(k)
         ep_length = np.zeros(k, dtype=np.int64)
-        for _ in range(MAX_EVAL_STEPS):
+        while not (finished >= quota).all():
             action = agent.act(obs, deterministic=True)
             obs, reward, terminated, truncated, info = envs.step(action)
             ep_return += reward
@@ -51,8 +52,6 @@ def evaluate(
                     finished[i] += 1
                 ep_return[i] = 0.0
                 ep_length[i] = 0
-            if (finished >= quota).all():
-                break
     finally:
         envs.close()
     r = np.asarray(returns)

@@ -117,7 +117,7 @@ def build_agent(spec: RunSpec) -> Any:
         torch.manual_seed(spec.trainer.seed)
         np.random.seed(spec.trainer.seed % 2**32)
         return cls(spec.agent, probe.observation_space, probe.action_space,
-                   spec.trainer.n_envs, spec.trainer.seed)
+                   spec.trainer.n_envs, spec.trainer.seed, total_steps=spec.trainer.total_steps)
     finally:
         probe.close()
 

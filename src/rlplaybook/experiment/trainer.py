@@ -78,6 +78,7 @@ class Trainer:
         self.last_eval: dict[str, float] | None = None
         self.stop_reason: str | None = None
         self.wall_offset = 0.0  # wall-clock of earlier sessions when resumed
+        self._diagnostics: dict[str, float] = {}
         self._start = time.perf_counter()
 
     # ---- the loop -------------------------------------------------------------------
@@ -113,8 +114,11 @@ class Trainer:
                 progress.update(self.steps, self.recent_returns[-1])
             metrics = agent.update()
             if metrics is not None:
-                self._log_update(metrics)
-                progress.update(self.steps)
+                if per_episode:  # tabular: diagnostics ride along with the next episode line
+                    self._diagnostics = metrics
+                else:
+                    self._log_update(metrics)
+                    progress.update(self.steps)
             obs = next_obs
             if self.steps >= next_event:
                 for cb in self.callbacks:
@@ -131,7 +135,8 @@ class Trainer:
         self.recent_returns.append(ret)
         self.recent_lengths.append(length)
         if per_episode:
-            self.logger.log({"episode/return": ret, "episode/len": length}, self.steps)
+            self.logger.log({"episode/return": ret, "episode/len": length, **self._diagnostics},
+                            self.steps)
 
     def episode_stats(self) -> dict[str, float]:
         if not self.recent_returns:

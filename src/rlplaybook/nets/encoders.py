@@ -108,7 +108,13 @@ class Encoder(nn.Module):
 
 
 def is_flat_float_box(space: spaces.Space) -> bool:
-    return isinstance(space, spaces.Box) and len(space.shape) == 1 and space.dtype == np.float32
+    """1-D float Box: its batches go straight into the MLP, so they must arrive as float32
+    tensors (ActorCritic converts numpy input; RolloutBuffer stores float obs as float32)."""
+    return (
+        isinstance(space, spaces.Box)
+        and len(space.shape) == 1
+        and np.issubdtype(space.dtype, np.floating)
+    )
 
 
 def make_encoder(
@@ -122,7 +128,6 @@ def make_encoder(
         cnn = NatureCNN(obs_space.shape)
         return Encoder(None, cnn, cnn.out_dim)
     if is_flat_float_box(obs_space):
-        # flat float32 Box: the batch goes straight into the MLP, no reshape or cast
         trunk = MLP(obs_space.shape[0], hidden_sizes, None, activation, layer_norm)
         return Encoder(None, trunk, trunk.out_dim)
     features = featurizer(obs_space)

@@ -24,10 +24,12 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
     "silu": nn.SiLU,
     "leaky_relu": nn.LeakyReLU,
 }
-# the same activations as plain functions, for MLP.forward's functional loop
+# the same activations as plain functions, for MLP.forward's functional loop; in place
+# where torch has it (safe: each acts on a fresh Linear/LayerNorm output, which their
+# backward passes do not keep)
 ACTIVATION_FUNCTIONS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
-    "tanh": torch.tanh,
-    "relu": torch.relu,
+    "tanh": torch.tanh_,
+    "relu": torch.relu_,
     "elu": F.elu,
     "gelu": F.gelu,
     "silu": F.silu,
@@ -89,8 +91,8 @@ class MLP(nn.Sequential):
             width = out_dim
         super().__init__(*layers)
         self.plan = plan  # a plain list: the modules stay registered once, via Sequential
-        self.in_dim = in_dim
-        self.out_dim = width
+        self.in_dim, self.out_dim = in_dim, width
+        self.activation, self.layer_norm = activation, layer_norm
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for linear, norm, act in self.plan:

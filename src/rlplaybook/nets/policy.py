@@ -4,12 +4,12 @@ and a value head, optionally a GRU memory.
 Per-step cost matters more than anything here (it runs every env step with batches of a
 few observations on CPU), so everything that can be decided once is decided in __init__:
 the obs-to-tensor converter, whether a featurizer runs, whether the critic has its own trunk.
-`act` is the acting fast path: numpy in, numpy out, under inference mode.
+`act` is the acting fast path: numpy in, numpy out, no autograd.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -19,6 +19,7 @@ from gymnasium import spaces
 from torch import nn
 
 from rlplaybook.nets.encoders import make_encoder
+from rlplaybook.nets.fast_act import NumpyActor, supports_fast_act
 from rlplaybook.nets.heads import make_action_head
 from rlplaybook.nets.mlp import POLICY_GAIN, VALUE_GAIN, orthogonal_init
 
@@ -33,17 +34,25 @@ class ActResult(NamedTuple):
     state: torch.Tensor | None
 
 
-def obs_converter(space: spaces.Space) -> Callable[[Any], Any]:
+class ObsConverter:
     """numpy (or tensor) batch -> tensor batch: float Boxes as float32 (zero-copy when they
-    already are), images keep uint8, discrete obs int64, Dicts per key."""
-    if isinstance(space, spaces.Dict):
-        parts = {k: obs_converter(sub) for k, sub in space.spaces.items()}
-        return lambda obs: {k: f(obs[k]) for k, f in parts.items()}
-    if isinstance(space, spaces.Box) and np.issubdtype(space.dtype, np.floating):
-        return lambda obs: torch.as_tensor(obs, dtype=torch.float32)
-    if isinstance(space, (spaces.Discrete, spaces.MultiDiscrete)):
-        return lambda obs: torch.as_tensor(obs, dtype=torch.long)
-    return torch.as_tensor
+    already are), images keep uint8, discrete obs int64, Dicts per key. A class rather than
+    a closure so a whole model pickles (Ray workers, torch.save(model))."""
+
+    def __init__(self, space: spaces.Space):
+        self.parts = None
+        self.dtype = None
+        if isinstance(space, spaces.Dict):
+            self.parts = {k: ObsConverter(sub) for k, sub in space.spaces.items()}
+        elif isinstance(space, spaces.Box) and np.issubdtype(space.dtype, np.floating):
+            self.dtype = torch.float32
+        elif isinstance(space, (spaces.Discrete, spaces.MultiDiscrete)):
+            self.dtype = torch.long
+
+    def __call__(self, obs):
+        if self.parts is not None:
+            return {k: convert(obs[k]) for k, convert in self.parts.items()}
+        return torch.as_tensor(obs, dtype=self.dtype)
 
 
 class ActorCritic(nn.Module):
@@ -67,11 +76,12 @@ class ActorCritic(nn.Module):
         squash: bool = False,
         layer_norm: bool = False,
         log_std_init: float = 0.0,
+        seed: int | None = None,
     ):
         super().__init__()
         self.obs_space, self.action_space = obs_space, action_space
         self.shared, self.recurrent, self.gru_size = shared, recurrent, gru_size
-        self.to_tensor = obs_converter(obs_space)
+        self.to_tensor = ObsConverter(obs_space)
         self.actor_encoder = make_encoder(obs_space, hidden_sizes, activation, layer_norm)
         self.critic_encoder = (
             None if shared else make_encoder(obs_space, hidden_sizes, activation, layer_norm)
@@ -89,6 +99,11 @@ class ActorCritic(nn.Module):
         # the hot path calls the trunks directly when there is no featurizer to run
         self._actor_trunk = self._direct(self.actor_encoder)
         self._critic_trunk = self._direct(self.critic_encoder) if not shared else None
+        # seeded from torch's RNG unless given, so torch.manual_seed fixes acting too
+        if seed is None:
+            seed = int(torch.randint(0, 2**62, ()).item())
+        self.act_rng = np.random.default_rng(seed)
+        self.fast_actor = NumpyActor(self) if supports_fast_act(self) else None
 
     @staticmethod
     def _direct(encoder: nn.Module) -> nn.Module:
@@ -127,12 +142,13 @@ class ActorCritic(nn.Module):
     def value(self, obs, state: torch.Tensor | None = None, episode_starts=None) -> torch.Tensor:
         """V(s) [B]; the recurrent form needs the GRU state and episode starts too."""
         if self.recurrent:
+            if state is None or episode_starts is None:
+                raise ValueError("recurrent ActorCritic.value needs state and episode_starts")
             return self.step(obs, state, episode_starts)[1]
         obs = self.as_tensors(obs)
         trunk = self._actor_trunk if self.shared else self._critic_trunk
         return self._value_of(trunk.forward(obs))
 
-    @torch.inference_mode()
     def act(
         self,
         obs,
@@ -141,15 +157,32 @@ class ActorCritic(nn.Module):
         state: torch.Tensor | None = None,
         episode_starts=None,
     ) -> ActResult:
-        """Acting fast path: numpy batch in; actions, log-probs, values as numpy out."""
-        if self.recurrent:
-            dist, value, state = self.step(obs, state, episode_starts, mask)
-        else:
-            dist, value = self.dist_and_value(obs, mask)
-        actions = dist.mode() if deterministic else dist.sample()
-        return ActResult(
-            actions.numpy(), dist.log_prob(actions).numpy(), value.numpy(), state
-        )
+        """Acting fast path: numpy batch in; actions, log-probs, values as numpy out.
+
+        Small flat-obs models run a numpy mirror (see fast_act.py) sampling from
+        `self.act_rng`; the rest run `dist_and_value` / `step` under no_grad, sampling from
+        torch's RNG. (no_grad rather than inference_mode: a returned GRU state may later be
+        fed to a step that builds a graph, which inference tensors refuse.)
+        """
+        if self.fast_actor is not None and self.fast_actor.refresh():
+            actions, log_probs, values = self.fast_actor(obs, mask, deterministic, self.act_rng)
+            return ActResult(actions, log_probs, values, None)
+        with torch.no_grad():
+            if self.recurrent:
+                dist, value, state = self.step(obs, state, episode_starts, mask)
+            else:
+                dist, value = self.dist_and_value(obs, mask)
+            actions = dist.mode() if deterministic else dist.sample()
+            log_probs = dist.log_prob(actions)
+        return ActResult(actions.numpy(), log_probs.numpy(), value.numpy(), state)
+
+    # the acting RNG travels in state_dict (as `_extra_state`), so a resumed run samples
+    # the same actions; a dict of ints loads under torch.load(weights_only=True)
+    def get_extra_state(self) -> dict[str, Any]:
+        return {"act_rng": self.act_rng.bit_generator.state}
+
+    def set_extra_state(self, state: dict[str, Any]) -> None:
+        self.act_rng.bit_generator.state = state["act_rng"]
 
     def env_action(self, actions: np.ndarray) -> np.ndarray:
         """Stored actions -> env actions (Box clipping, Discrete start offset)."""

@@ -60,9 +60,7 @@ def _result(mdp: MDP, V: np.ndarray, iterations: int) -> DPResult:
     return DPResult(V=V, Q=Q, policy=np.argmax(Q, axis=1), iterations=int(iterations))
 
 
-def policy_evaluation(
-    mdp: MDP, pi: np.ndarray, tol: float = 1e-10, max_iterations: int = 10_000
-) -> DPResult:
+def policy_evaluation(mdp: MDP, pi: np.ndarray, tol: float = 1e-10, max_iterations: int = 10_000) -> DPResult:
     """V^pi from the linear Bellman expectation equation (I - gamma P_pi) V = R_pi.
 
     `pi` is [S, A] probabilities or [S] action ints. Small MDPs are solved directly; large
@@ -94,9 +92,7 @@ def policy_evaluation(
 
     # floor the absolute target at float64 round-off of ||R_pi|| so BiCGSTAB cannot stall
     atol = max(tol, 1e-14 * float(np.linalg.norm(R_pi)))
-    V, info = spla.bicgstab(
-        system, R_pi, rtol=0.0, atol=atol, maxiter=max_iterations, callback=count
-    )
+    V, info = spla.bicgstab(system, R_pi, rtol=0.0, atol=atol, maxiter=max_iterations, callback=count)
     if info != 0:
         residual = float(np.abs(system @ V - R_pi).max())
         warnings.warn(

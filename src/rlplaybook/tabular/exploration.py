@@ -83,9 +83,10 @@ def ucb_scores(q: np.ndarray, counts: np.ndarray, t, c: float) -> np.ndarray:
     counts = _as_rows(counts)
     log_t = np.log(np.maximum(np.asarray(t, dtype=np.float64), 1.0))
     log_t = log_t[:, None] if log_t.ndim == 1 else log_t
-    with np.errstate(divide="ignore"):
-        bonus = c * np.sqrt(log_t / counts)
-    return np.where(counts > 0, q + bonus, np.inf)
+    tried = counts > 0
+    ratio = np.zeros(np.broadcast_shapes(log_t.shape, counts.shape))
+    np.divide(log_t, counts, out=ratio, where=tried)
+    return np.where(tried, q + c * np.sqrt(ratio), np.inf)
 
 
 def ucb(q: np.ndarray, counts: np.ndarray, t, c: float, rng: np.random.Generator) -> np.ndarray:

@@ -8,7 +8,7 @@ dynamic-programming routine ever loops over states in Python.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -51,7 +51,7 @@ class MDP:
 
     @classmethod
     def from_transitions(
-        cls, table: Mapping, n_states: int, n_actions: int, gamma: float = 0.99
+        cls, table: Mapping | Sequence, n_states: int, n_actions: int, gamma: float = 0.99
     ) -> MDP:
         """Build from a toy-text table `table[s][a] = [(prob, s', reward, terminated), ...]`.
 
@@ -67,31 +67,33 @@ class MDP:
         rows, cols, probs = [], [], []
         R = np.zeros((n_states + 1, n_actions))
         for s in range(n_states):  # parsing a Python dict; DP itself never loops over states
-            actions = table.get(s) if isinstance(table, Mapping) else None
-            if actions is None:
-                raise ConfigError(f"transition table has no entry for state {s} (states 0..{sink - 1})")
             for a in range(n_actions):
-                outcomes = actions.get(a) if isinstance(actions, Mapping) else None
+                try:
+                    outcomes = table[s][a]
+                except (KeyError, IndexError, TypeError):
+                    outcomes = None
                 if not outcomes:
                     raise ConfigError(
                         f"transition table has no outcomes for state {s}, action {a} "
-                        f"(actions 0..{n_actions - 1})"
+                        f"(states 0..{n_states - 1}, actions 0..{n_actions - 1})"
                     )
                 for prob, next_state, reward, terminated in outcomes:
+                    nxt = int(next_state)
+                    if not 0 <= nxt < n_states:
+                        raise ConfigError(
+                            f"transition table entry for state {s}, action {a} names next state "
+                            f"{nxt}, outside 0..{n_states - 1}"
+                        )
                     rows.append(s * n_actions + a)
-                    cols.append(sink if terminated else int(next_state))
+                    cols.append(sink if terminated else nxt)
                     probs.append(float(prob))
                     R[s, a] += float(prob) * float(reward)
         # the sink loops on itself under every action with zero reward
         rows.extend(sink * n_actions + a for a in range(n_actions))
         cols.extend([sink] * n_actions)
         probs.extend([1.0] * n_actions)
-        cols_arr = np.asarray(cols, dtype=np.int64)
-        if cols_arr.size and (cols_arr.min() < 0 or cols_arr.max() > sink):
-            bad = int(cols_arr[(cols_arr < 0) | (cols_arr > sink)][0])
-            raise ConfigError(f"transition table names next state {bad}, outside 0..{sink - 1}")
         shape = ((n_states + 1) * n_actions, n_states + 1)
-        stacked = sp.csr_array((np.asarray(probs), (np.asarray(rows), cols_arr)), shape=shape)
+        stacked = sp.csr_array((np.asarray(probs), (np.asarray(rows), np.asarray(cols))), shape=shape)
         terminal = np.zeros(n_states + 1, dtype=bool)
         terminal[sink] = True
         mdp = cls(_Stacked(stacked, n_actions), R, gamma, terminal=terminal)
@@ -105,7 +107,7 @@ class MDP:
         inner = getattr(env, "unwrapped", env)
         table = getattr(inner, "P", None)
         env_name = getattr(getattr(env, "spec", None), "id", None) or type(inner).__name__
-        if not isinstance(table, Mapping):
+        if not isinstance(table, (Mapping, Sequence)):
             raise EnvError(
                 f"env {env_name!r} has no transition table: MDP.from_gymnasium needs "
                 "`env.unwrapped.P` as a dict s -> a -> [(prob, next_state, reward, terminated)] "
@@ -139,9 +141,7 @@ class MDP:
             rows = np.arange(S) * A + pi
             return self.transition_matrix[rows], self.R[np.arange(S), pi]
         # mixing matrix W [S, S*A] with W[s, s*A + a] = pi(a|s), so P_pi = W @ P
-        mixing = sp.csr_array(
-            (pi.ravel(), np.arange(S * A), np.arange(0, S * A + 1, A)), shape=(S, S * A)
-        )
+        mixing = sp.csr_array((pi.ravel(), np.arange(S * A), np.arange(0, S * A + 1, A)), shape=(S, S * A))
         return (mixing @ self.transition_matrix).tocsr(), np.einsum("sa,sa->s", pi, self.R)
 
     def check_policy(self, pi: Any) -> np.ndarray:
@@ -319,7 +319,9 @@ def _check_terminal(terminal: Any, mdp: MDP) -> np.ndarray:
         return mask
     mask = np.asarray(terminal)
     if mask.shape != (S,) or mask.dtype != bool:
-        raise ConfigError(f"terminal has shape {mask.shape} and dtype {mask.dtype}; expected a bool mask [{S}]")
+        raise ConfigError(
+            f"terminal has shape {mask.shape} and dtype {mask.dtype}; expected a bool mask [{S}]"
+        )
     mask = mask.copy()
     states = np.flatnonzero(mask)
     if states.size:

@@ -1,0 +1,63 @@
+"""Advantage actor-critic, synchronous (seed §"Actor-Critic").
+
+Every n_steps (5 by default) in each env: one gradient step on
+    -log pi(a|s) A_hat + c_v (V(s) - V_hat)^2 - c_e H(pi)
+with A_hat the n-step (GAE lambda = 1) advantage over the short rollout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+
+from rlplaybook.algos.on_policy import OnPolicyAgent, OnPolicyConfig
+from rlplaybook.core.config import param
+
+
+@dataclass
+class A2CConfig(OnPolicyConfig):
+    n_steps: int = param(5, "env steps per env between updates", min=1)
+    gae_lambda: float = param(1.0, "GAE lambda (1: plain n-step returns)", min=0.0, max=1.0)
+    lr: float = param(7e-4, "learning rate (initial, if scheduled)", min=0.0, min_exclusive=True)
+    optimizer: Literal["rmsprop", "adam"] = param("rmsprop", "optimizer (RMSprop as in A3C/A2C)")
+    normalize_advantages: bool = param(False, "normalise advantages over the rollout")
+
+
+class A2C(OnPolicyAgent):
+    name = "a2c"
+    Config = A2CConfig
+
+    def make_optimizer(self) -> torch.optim.Optimizer:
+        if self.config.optimizer == "rmsprop":
+            return torch.optim.RMSprop(self.net.parameters(), lr=self.config.lr, alpha=0.99, eps=1e-5)
+        return torch.optim.Adam(self.net.parameters(), lr=self.config.lr, eps=1e-5)
+
+    def learn(self) -> dict[str, float]:
+        c = self.config
+        lr = self.scheduled_lr()
+        ent_coef = self.scheduled_ent_coef()
+        batch = next(self.buffer.minibatches(c.n_steps * self.n_envs, self.rng))
+        dist, value = self.net.dist_and_value(batch.obs, batch.masks)
+        adv = batch.advantages
+        if c.normalize_advantages:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        # policy gradient with advantage, seed §Actor-Critic
+        policy_loss = -(dist.log_prob(batch.actions) * adv).mean()
+        value_loss = 0.5 * (value - batch.returns).pow(2).mean()
+        entropy = dist.entropy().mean()
+        loss = policy_loss + c.vf_coef * value_loss - ent_coef * entropy
+
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = self.clip_gradients()
+        self.optimizer.step()
+        return {
+            "a2c/policy_loss": policy_loss.item(),
+            "a2c/value_loss": value_loss.item(),
+            "a2c/entropy": entropy.item(),
+            "optim/grad_norm": grad_norm,
+            "optim/lr_policy": lr,
+            **self.rollout_stats(),
+        }

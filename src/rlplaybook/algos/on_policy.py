@@ -1,0 +1,186 @@
+"""What PPO, A2C and REINFORCE share: acting with an ActorCritic, observation and reward
+normalization, filling a rollout buffer, and bootstrapping truncated episodes.
+
+Each algorithm file adds only its loss (`learn`). The loop itself is the Trainer's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from rlplaybook.buffers.rollout import RolloutBuffer, explained_variance
+from rlplaybook.core.agent import Transition
+from rlplaybook.core.config import param
+from rlplaybook.core.errors import ConfigError
+from rlplaybook.core.running_stats import ReturnNormalizer, RunningMeanStd
+from rlplaybook.core.schedules import anneal
+from rlplaybook.nets.policy import ActorCritic
+
+
+@dataclass
+class OnPolicyConfig:
+    """Fields every on-policy actor-critic shares (network, normalization, discounting)."""
+
+    gamma: float = param(0.99, "discount factor", min=0.0, max=1.0)
+    gae_lambda: float = param(0.95, "GAE lambda (1: Monte-Carlo, 0: one-step TD)", min=0.0, max=1.0)
+    n_steps: int = param(128, "env steps per env between updates", min=1)
+    lr: float = param(3e-4, "learning rate (initial, if scheduled)", min=0.0, min_exclusive=True)
+    lr_schedule: Literal["constant", "linear", "cosine"] = param("linear", "learning-rate decay to 0")
+    ent_coef: float = param(0.01, "entropy bonus coefficient c_e", min=0.0)
+    ent_coef_final: float | None = param(None, "anneal c_e linearly to this (None: constant)", min=0.0)
+    vf_coef: float = param(0.5, "value-loss coefficient c_v", min=0.0)
+    max_grad_norm: float = param(0.5, "gradient clipping by global norm (0: off)", min=0.0)
+    hidden_sizes: tuple[int, ...] = param((64, 64), "hidden layer widths of actor and critic")
+    activation: str = param("tanh", "hidden activation (tanh, relu, elu, gelu, silu)")
+    shared_network: bool = param(False, "one trunk for actor and critic")
+    recurrent: bool = param(False, "GRU memory after the trunk (partially observable tasks)")
+    squash: bool = param(False, "tanh-squash Box actions into bounds (else clip)")
+    log_std_init: float = param(0.0, "initial log-std of Gaussian policies")
+    normalize_obs: bool = param(False, "running mean/std observation normalization")
+    normalize_reward: bool = param(False, "scale rewards by the std of the discounted return")
+    clip_obs: float = param(10.0, "clip normalized observations to +-this", min=0.0, min_exclusive=True)
+
+
+class OnPolicyAgent:
+    Config: Any = OnPolicyConfig
+    trainer_defaults: dict[str, Any] = {"n_envs": 8}
+    per_episode_logging = False
+    uses_rollout_buffer = True
+
+    def __init__(self, config, obs_space, action_space, n_envs: int, seed: int,
+                 total_steps: int = 1) -> None:
+        if config.recurrent:
+            raise ConfigError("recurrent=true is not wired into this algorithm's update yet")
+        self.config, self.obs_space, self.action_space = config, obs_space, action_space
+        self.n_envs, self.total_steps = n_envs, max(1, total_steps)
+        self.rng = np.random.default_rng(seed)
+        self.net = ActorCritic(
+            obs_space, action_space, config.hidden_sizes, config.activation,
+            shared=config.shared_network, squash=config.squash, log_std_init=config.log_std_init,
+        )
+        self.optimizer = self.make_optimizer()
+        self.buffer = (RolloutBuffer(config.n_steps, n_envs, obs_space, action_space)
+                       if self.uses_rollout_buffer else None)
+        self.obs_rms = RunningMeanStd(obs_space.shape) if config.normalize_obs else None
+        self.reward_norm = ReturnNormalizer(n_envs, config.gamma) if config.normalize_reward else None
+        self.steps = 0
+        self.updates = 0
+        self._pending: tuple[Any, Any] | None = None
+        self._last_next_obs: Any = None
+
+    @classmethod
+    def check_spaces(cls, obs_space, action_space) -> None:
+        from rlplaybook.nets.encoders import make_encoder
+        from rlplaybook.nets.heads import make_action_head
+
+        make_encoder(obs_space, (8,))  # raises EnvError naming an unsupported space
+        make_action_head(action_space, 8)
+
+    def make_optimizer(self) -> torch.optim.Optimizer:
+        return torch.optim.Adam(self.net.parameters(), lr=self.config.lr, eps=1e-5)
+
+    # ---- acting ---------------------------------------------------------------------
+    def normalize(self, obs, update: bool):
+        if self.obs_rms is None:
+            return obs
+        if update:
+            self.obs_rms.update(obs)
+        return self.obs_rms.normalize(obs, self.config.clip_obs).astype(np.float32)
+
+    def act(self, obs, deterministic: bool = False) -> np.ndarray:
+        obs_in = self.normalize(obs, update=not deterministic)
+        result = self.net.act(obs_in, deterministic=deterministic)
+        if not deterministic:
+            self._pending = (obs_in, result)
+        return self.net.env_action(result.actions)
+
+    @torch.inference_mode()
+    def predict_values(self, obs) -> np.ndarray:
+        return self.net.value(self.normalize(obs, update=False)).numpy()
+
+    def observe(self, tr: Transition) -> None:
+        obs_in, result = self._pending
+        reward = tr.reward
+        if self.reward_norm is not None:
+            reward = self.reward_norm(reward, tr.done)
+        # truncated episodes bootstrap from V(s_T); s_T is tr.next_obs (the true final obs)
+        bootstrap = self.predict_values(tr.next_obs) if tr.truncated.any() else None
+        self.buffer.add(obs_in, result.actions, reward, tr.terminated, tr.truncated,
+                        result.values, result.log_probs, bootstrap)
+        self.steps += self.n_envs
+        self._last_next_obs = tr.next_obs
+
+    # ---- learning -------------------------------------------------------------------
+    def update(self) -> dict[str, float] | None:
+        if not self.buffer.full:
+            return None
+        self.buffer.compute_returns_and_advantages(
+            self.predict_values(self._last_next_obs), self.config.gamma, self.config.gae_lambda
+        )
+        metrics = self.learn()
+        self.buffer.reset()
+        self.updates += 1
+        return metrics
+
+    def learn(self) -> dict[str, float]:
+        raise NotImplementedError
+
+    @property
+    def progress(self) -> float:
+        return min(1.0, self.steps / self.total_steps)
+
+    def scheduled_lr(self) -> float:
+        lr = anneal(self.config.lr_schedule, self.config.lr, 0.0, self.progress)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        return lr
+
+    def scheduled_ent_coef(self) -> float:
+        c = self.config
+        if c.ent_coef_final is None:
+            return c.ent_coef
+        return anneal("linear", c.ent_coef, c.ent_coef_final, self.progress)
+
+    def clip_gradients(self) -> float:
+        """Global-norm clipping; returns the norm before clipping (optim/grad_norm)."""
+        max_norm = self.config.max_grad_norm or float("inf")
+        return float(torch.nn.utils.clip_grad_norm_(self.net.parameters(), max_norm))
+
+    def rollout_stats(self) -> dict[str, float]:
+        """Advantage, TD-error and critic-fit diagnostics of the rollout just collected."""
+        b = self.buffer
+        return {
+            "adv/mean": float(b.advantages.mean()),
+            "adv/std": float(b.advantages.std()),
+            "td/delta_mean": float(b.deltas.mean()),
+            "explained_variance": explained_variance(b.values, b.returns),
+        }
+
+    # ---- persistence ----------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        state = {
+            "net": self.net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "steps": self.steps,
+            "updates": self.updates,
+        }
+        if self.obs_rms is not None:
+            state["obs_rms"] = self.obs_rms.state_dict()
+        if self.reward_norm is not None:
+            state["reward_norm"] = self.reward_norm.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.net.load_state_dict(state["net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.rng.bit_generator.state = state["rng"]
+        self.steps, self.updates = int(state["steps"]), int(state["updates"])
+        if self.obs_rms is not None:
+            self.obs_rms.load_state_dict(state["obs_rms"])
+        if self.reward_norm is not None:
+            self.reward_norm.load_state_dict(state["reward_norm"])

@@ -1,0 +1,103 @@
+"""Proximal Policy Optimisation with GAE (seed §"PPO: stable actor-critic updates").
+
+1. Run the policy for n_steps in each of n_envs envs (the Trainer's loop; `OnPolicyAgent`
+   stores obs, actions, rewards, V(s) and log pi_old(a|s)).
+2. GAE(gamma, lambda) advantages, normalised per minibatch.
+3. n_epochs passes of shuffled minibatches minimising
+       -L_clip + c_v (V - V_hat)^2 - c_e H(pi)
+4. theta_old <- theta, repeat.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+
+from rlplaybook.algos.on_policy import OnPolicyAgent, OnPolicyConfig
+from rlplaybook.core.config import param
+from rlplaybook.core.errors import ConfigError
+from rlplaybook.core.schedules import anneal
+
+
+@dataclass
+class PPOConfig(OnPolicyConfig):
+    n_epochs: int = param(10, "passes over each rollout (seed: 3-10)", min=1)
+    batch_size: int = param(256, "minibatch size (seed: 64-256)", min=1)
+    clip_eps: float = param(0.2, "clip range epsilon of the probability ratio", min=0.0, min_exclusive=True)
+    clip_schedule: Literal["constant", "linear"] = param("constant", "clip range decay to 0")
+    clip_value: float | None = param(None, "clip V around its old value by this (None: off)", min=0.0)
+    normalize_advantages: bool = param(True, "normalise advantages per minibatch")
+    target_kl: float | None = param(None, "stop the epochs early once approx KL exceeds this", min=0.0)
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 2 and self.normalize_advantages:
+            raise ConfigError(f"batch_size {self.batch_size} is too small to normalise advantages (>= 2)")
+
+
+class PPO(OnPolicyAgent):
+    name = "ppo"
+    Config = PPOConfig
+
+    def learn(self) -> dict[str, float]:
+        c = self.config
+        lr = self.scheduled_lr()
+        ent_coef = self.scheduled_ent_coef()
+        clip = anneal(c.clip_schedule, c.clip_eps, 0.0, self.progress) or 1e-8
+        sums: dict[str, torch.Tensor] = {}
+        n_minibatches = 0
+        epochs_run = 0
+        for _ in range(c.n_epochs):
+            epoch_kl = []
+            for mb in self.buffer.minibatches(c.batch_size, self.rng):
+                dist, value = self.net.dist_and_value(mb.obs, mb.masks)
+                log_prob = dist.log_prob(mb.actions)
+                log_ratio = log_prob - mb.old_log_probs
+                ratio = log_ratio.exp()
+                adv = mb.advantages
+                if c.normalize_advantages:
+                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                # clipped surrogate objective, seed §PPO
+                policy_loss = -torch.min(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv).mean()
+                if c.clip_value is None:
+                    value_loss = 0.5 * (value - mb.returns).pow(2).mean()
+                else:  # pessimistic max of clipped and unclipped errors
+                    clipped = mb.old_values + (value - mb.old_values).clamp(-c.clip_value, c.clip_value)
+                    value_loss = 0.5 * torch.max((value - mb.returns).pow(2),
+                                                 (clipped - mb.returns).pow(2)).mean()
+                entropy = dist.entropy().mean()
+                loss = policy_loss + c.vf_coef * value_loss - ent_coef * entropy
+
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                grad_norm = self.clip_gradients()
+                self.optimizer.step()
+
+                with torch.no_grad():
+                    approx_kl = ((ratio - 1.0) - log_ratio).mean()  # k3 estimator, >= 0
+                    stats = {
+                        "ppo/policy_loss": policy_loss,
+                        "ppo/value_loss": value_loss,
+                        "ppo/entropy": entropy,
+                        "ppo/approx_kl": approx_kl,
+                        "ppo/kl_mean": -log_ratio.mean(),  # k1 estimator of KL(old || new)
+                        "ppo/clip_fraction": ((ratio - 1.0).abs() > clip).float().mean(),
+                        "optim/grad_norm": torch.tensor(grad_norm),
+                    }
+                for key, value_ in stats.items():
+                    sums[key] = sums.get(key, 0.0) + value_.detach()
+                epoch_kl.append(approx_kl)
+                n_minibatches += 1
+            epochs_run += 1
+            if c.target_kl is not None and torch.stack(epoch_kl).mean() > c.target_kl:
+                break
+        metrics = {k: float(v) / n_minibatches for k, v in sums.items()}
+        metrics.update(self.rollout_stats())
+        metrics.update({
+            "optim/lr_policy": lr,
+            "ppo/clip_range": clip,
+            "ppo/ent_coef": ent_coef,
+            "ppo/epochs": epochs_run,
+        })
+        return metrics

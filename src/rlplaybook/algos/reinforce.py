@@ -1,0 +1,108 @@
+"""REINFORCE: Monte-Carlo policy gradient, optionally with a learned baseline
+(seed §"REINFORCE (Monte-Carlo policy gradient)").
+
+1. Collect complete episodes with the current policy pi_theta.
+2. Returns-to-go G_t (plus gamma^(T-t) V(s_T) where a time limit cut the episode and a
+   baseline is learned), advantages G_t - b(S_t).
+3. theta <- theta + alpha sum_t grad log pi(A_t|S_t) (G_t - b(S_t)); the baseline V_w
+   regresses on G_t.
+
+Strictly on-policy: an episode that began before the last update was sampled partly by an
+older policy, so it is dropped rather than used with the wrong likelihoods.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from rlplaybook.algos.on_policy import OnPolicyAgent, OnPolicyConfig
+from rlplaybook.core.agent import Transition
+from rlplaybook.core.config import param
+from rlplaybook.core.returns import reward_to_go
+
+
+@dataclass
+class REINFORCEConfig(OnPolicyConfig):
+    lr: float = param(1e-3, "learning rate (initial, if scheduled)", min=0.0, min_exclusive=True)
+    lr_schedule: Literal["constant", "linear", "cosine"] = param("constant", "learning-rate decay to 0")
+    ent_coef: float = param(0.0, "entropy bonus coefficient c_e", min=0.0)
+    baseline: bool = param(True, "learn V(s) and subtract it from G_t")
+    episodes_per_update: int = param(8, "complete episodes per gradient step", min=1)
+    normalize_advantages: bool = param(True, "normalise G_t - b(S_t) over the batch")
+
+
+class REINFORCE(OnPolicyAgent):
+    name = "reinforce"
+    Config = REINFORCEConfig
+    uses_rollout_buffer = False
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._episodes: list[list[tuple[Any, np.ndarray]]] = [[] for _ in range(self.n_envs)]
+        self._started_at = np.zeros(self.n_envs, dtype=np.int64)  # update count at episode start
+        self._rewards: list[list[float]] = [[] for _ in range(self.n_envs)]
+        self._batch: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def observe(self, tr: Transition) -> None:
+        obs_in, result = self._pending
+        self.steps += self.n_envs
+        for i in range(self.n_envs):
+            self._episodes[i].append((obs_in[i], result.actions[i]))
+            self._rewards[i].append(float(tr.reward[i]))
+        for i in np.flatnonzero(tr.done):
+            if self._started_at[i] == self.updates:  # collected by the current policy only
+                tail = 0.0
+                if tr.truncated[i] and self.config.baseline:
+                    tail = float(self.predict_values(tr.next_obs[i : i + 1])[0])
+                rewards = np.asarray(self._rewards[i] + [tail])
+                returns = reward_to_go(rewards, self.config.gamma)[:-1]
+                obs = np.stack([o for o, _ in self._episodes[i]])
+                actions = np.stack([a for _, a in self._episodes[i]])
+                self._batch.append((obs, actions, returns.astype(np.float32)))
+            self._episodes[i], self._rewards[i] = [], []
+            self._started_at[i] = self.updates
+
+    def update(self) -> dict[str, float] | None:
+        if len(self._batch) < self.config.episodes_per_update:
+            return None
+        metrics = self.learn()
+        self._batch = []
+        self.updates += 1
+        return metrics
+
+    def learn(self) -> dict[str, float]:
+        c = self.config
+        lr = self.scheduled_lr()
+        ent_coef = self.scheduled_ent_coef()
+        obs = torch.as_tensor(np.concatenate([b[0] for b in self._batch]))
+        actions = torch.as_tensor(np.concatenate([b[1] for b in self._batch]))
+        returns = torch.as_tensor(np.concatenate([b[2] for b in self._batch]))
+        dist, value = self.net.dist_and_value(obs)
+        adv = returns - value.detach() if c.baseline else returns
+        if c.normalize_advantages and adv.numel() > 1:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        policy_loss = -(dist.log_prob(actions) * adv).mean()
+        value_loss = 0.5 * (value - returns).pow(2).mean() if c.baseline else torch.zeros(())
+        entropy = dist.entropy().mean()
+        loss = policy_loss + c.vf_coef * value_loss - ent_coef * entropy
+
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = self.clip_gradients()
+        self.optimizer.step()
+        var_returns = returns.var()
+        ev = 1.0 - (returns - value.detach()).var() / var_returns if var_returns > 0 else torch.tensor(0.0)
+        return {
+            "reinforce/policy_loss": policy_loss.item(),
+            "reinforce/value_loss": value_loss.item(),
+            "reinforce/entropy": entropy.item(),
+            "reinforce/episodes": len(self._batch),
+            "adv/mean": float((returns - value.detach()).mean() if c.baseline else returns.mean()),
+            "explained_variance": float(ev) if c.baseline else 0.0,
+            "optim/grad_norm": grad_norm,
+            "optim/lr_policy": lr,
+        }

@@ -1,0 +1,147 @@
+"""Soft Actor-Critic with learned temperature (seed §"Entropy-Regularised RL", "SAC with
+learned temperature" recipe; Haarnoja et al. 2018).
+
+Per gradient step, on a replay batch:
+1. Critics: minimise (Q_i(s, a) - y)^2, i = 1, 2, with the soft Bellman target
+       y = r + gamma (1 - terminated) [min_j Q_target_j(s', a') - alpha log pi(a'|s')],  a' ~ pi(.|s')
+2. Actor: minimise E[alpha log pi(a|s) - min_j Q_j(s, a)], a = tanh-Gaussian rsample (the KL
+   to the Boltzmann policy ∝ exp(Q / alpha))
+3. Temperature: minimise L(alpha) = E[-alpha (log pi(a|s) + H_target)], H_target = -|A|,
+   alpha clamped to [alpha_min, alpha_max] (seed cookbook: "clamp alpha")
+4. Polyak-average the target critics with rate tau.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from rlplaybook.algos.off_policy import (
+    OffPolicyAgent,
+    OffPolicyConfig,
+    UnitBox,
+    check_continuous,
+    make_adam,
+    polyak_update,
+)
+from rlplaybook.core.config import param
+from rlplaybook.core.errors import ConfigError
+from rlplaybook.nets.q_networks import SquashedGaussianActor, TwinQ
+
+
+@dataclass
+class SACConfig(OffPolicyConfig):
+    tau: float = param(0.005, "Polyak rate of the target critics", min=0.0, max=1.0, min_exclusive=True)
+    target_update_interval: int = param(1, "gradient steps between target updates", min=1)
+    alpha_init: float = param(1.0, "initial temperature alpha", min=0.0, min_exclusive=True)
+    learn_alpha: bool = param(True, "learn alpha towards the target entropy (else keep alpha_init)")
+    target_entropy: float | None = param(None, "entropy target H_target (None: -|A|, seed)")
+    alpha_min: float = param(1e-4, "lower clamp of alpha (against a frozen policy)", min=0.0)
+    alpha_max: float = param(10.0, "upper clamp of alpha (against exploding noise)", min=0.0,
+                             min_exclusive=True)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.alpha_min <= self.alpha_init <= self.alpha_max:
+            raise ConfigError(f"alpha_init {self.alpha_init} is outside [alpha_min {self.alpha_min}, "
+                              f"alpha_max {self.alpha_max}]")
+
+
+class SAC(OffPolicyAgent):
+    name = "sac"
+    Config = SACConfig
+    trainer_defaults: dict[str, Any] = {"n_envs": 1, "total_steps": 100_000}
+    checkpointed = ("actor", "critic", "critic_target", "log_alpha",
+                    "actor_optimizer", "critic_optimizer", "alpha_optimizer")
+    probe_settings: dict[str, Any] = {
+        "total_steps": 1_500, "learning_starts": 200, "batch_size": 64, "lr": 1e-3,
+        "hidden_sizes": (64, 64), "log_every": 500,
+    }
+
+    @classmethod
+    def check_spaces(cls, obs_space, action_space) -> None:
+        check_continuous("sac", obs_space, action_space)
+
+    def __init__(self, config: SACConfig, obs_space, action_space, n_envs: int, seed: int,
+                 total_steps: int = 0) -> None:
+        super().__init__(config, obs_space, action_space, n_envs, seed, total_steps)
+        self.box = UnitBox(action_space)
+        dim = action_space.shape[0]
+        hidden, act = config.hidden_sizes, config.activation
+        self.actor = SquashedGaussianActor(obs_space, dim, hidden, act)
+        self.critic = TwinQ(obs_space, dim, hidden, act)
+        self.critic_target = TwinQ(obs_space, dim, hidden, act)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.requires_grad_(False)
+        self.log_alpha = torch.tensor(math.log(config.alpha_init), requires_grad=True)
+        self.log_alpha_range = (math.log(max(config.alpha_min, 1e-12)), math.log(config.alpha_max))
+        self.target_entropy = -float(dim) if config.target_entropy is None else config.target_entropy
+        self.actor_optimizer = make_adam(self.actor.parameters(), config.lr)
+        self.critic_optimizer = make_adam(self.critic.parameters(), config.lr)
+        self.alpha_optimizer = make_adam([self.log_alpha], config.lr)
+        self.critic_params = list(self.critic.parameters())
+        self.actor_params = list(self.actor.parameters())
+
+    # ---- acting ---------------------------------------------------------------------
+    @torch.no_grad()
+    def policy(self, obs, deterministic: bool) -> np.ndarray:
+        dist = self.actor(self.to_tensor(obs))
+        unit = dist.mode() if deterministic else dist.sample()
+        return self.box.to_env(unit.numpy())
+
+    @torch.no_grad()
+    def predict_values(self, obs) -> np.ndarray:
+        """Q(s, pi(s)) with pi's mean action, the smaller of the twin critics."""
+        obs_t = self.to_tensor(obs)
+        return self.critic(obs_t, self.actor(obs_t).mode()).min(0).values.numpy()
+
+    def stored_action(self, action: np.ndarray) -> np.ndarray:
+        return self.box.to_unit(action)
+
+    # ---- learning -------------------------------------------------------------------
+    def learn(self, batch, record: bool) -> dict[str, torch.Tensor]:
+        c = self.config
+        alpha = self.log_alpha.detach().exp()
+        with torch.no_grad():
+            next_action, next_log_prob = self.actor(batch.next_obs).rsample_with_log_prob()
+            next_q = self.critic_target(batch.next_obs, next_action).min(0).values
+            # soft Bellman target, seed §SAC: V(s') = E[Q(s', a') - alpha log pi(a'|s')]
+            target = batch.rewards + batch.discounts * (next_q - alpha * next_log_prob)
+        q = self.critic(batch.obs, batch.actions)  # [2, B], both critics in one pass
+        td_error = q - target
+        critic_losses = (batch.weights * td_error.pow(2)).mean(1)
+        self.step_optimizer(self.critic_optimizer, critic_losses.sum(), self.critic_params)
+        self.set_priorities(batch, td_error.detach().mean(0))
+
+        dist = self.actor(batch.obs)
+        action, log_prob = dist.rsample_with_log_prob()
+        self.critic.requires_grad_(False)  # the actor loss only moves the actor
+        q_pi = self.critic(batch.obs, action).min(0).values
+        self.critic.requires_grad_(True)
+        actor_loss = (alpha * log_prob - q_pi).mean()  # KL to exp(Q / alpha), seed §SAC
+        self.step_optimizer(self.actor_optimizer, actor_loss, self.actor_params)
+
+        if c.learn_alpha:  # L(alpha) = E[-alpha (log pi + H_target)], seed §SAC
+            alpha_loss = -(self.log_alpha.exp() * (log_prob.detach() + self.target_entropy)).mean()
+            self.step_optimizer(self.alpha_optimizer, alpha_loss)
+            with torch.no_grad():
+                self.log_alpha.clamp_(*self.log_alpha_range)
+        if self.gradient_steps % c.target_update_interval == 0:
+            polyak_update([(self.critic, self.critic_target)], c.tau)
+        if not record:
+            return {}
+        with torch.no_grad():
+            return {
+                "sac/actor_loss": actor_loss.detach(),
+                "sac/critic1_loss": critic_losses[0].detach(),
+                "sac/critic2_loss": critic_losses[1].detach(),
+                "sac/alpha": alpha,
+                "sac/policy_entropy": -log_prob.detach().mean(),
+                "sac/policy_std_mean": dist.normal.std.mean(),
+                "sac/q_mean": q.mean(),
+                "sac/target_entropy": torch.tensor(self.target_entropy),
+            }

@@ -1,0 +1,126 @@
+"""Twin Delayed DDPG (Fujimoto et al. 2018): a deterministic actor with three fixes for
+DDPG's over-estimation.
+
+Per gradient step, on a replay batch:
+1. Target policy smoothing: a' = clip(mu_target(s') + clip(N(0, sigma~), -c, c), -1, 1)
+2. Clipped double Q: y = r + gamma (1 - terminated) min_j Q_target_j(s', a');
+   minimise (Q_i(s, a) - y)^2 for both critics
+3. Delayed policy updates: every policy_delay steps, maximise Q_1(s, mu(s)) and
+   Polyak-average actor and critic targets.
+Exploration adds N(0, action_noise) to mu(s) while training.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from rlplaybook.algos.off_policy import (
+    OffPolicyAgent,
+    OffPolicyConfig,
+    UnitBox,
+    check_continuous,
+    make_adam,
+    polyak_update,
+)
+from rlplaybook.core.config import param
+from rlplaybook.nets.q_networks import DeterministicActor, TwinQ
+
+
+@dataclass
+class TD3Config(OffPolicyConfig):
+    lr: float = param(1e-3, "Adam learning rate", min=0.0, min_exclusive=True)
+    tau: float = param(0.005, "Polyak rate of the target networks", min=0.0, max=1.0, min_exclusive=True)
+    policy_delay: int = param(2, "critic steps per actor (and target) update", min=1)
+    action_noise: float = param(0.1, "exploration noise std (fraction of the action half-range)", min=0.0)
+    target_policy_noise: float = param(0.2, "target smoothing noise std sigma~", min=0.0)
+    target_noise_clip: float = param(0.5, "clip of the target smoothing noise c", min=0.0)
+
+
+class TD3(OffPolicyAgent):
+    name = "td3"
+    Config = TD3Config
+    trainer_defaults: dict[str, Any] = {"n_envs": 1, "total_steps": 100_000}
+    checkpointed = ("actor", "actor_target", "critic", "critic_target",
+                    "actor_optimizer", "critic_optimizer")
+    probe_settings: dict[str, Any] = {
+        "total_steps": 1_500, "learning_starts": 200, "batch_size": 64,
+        "hidden_sizes": (64, 64), "log_every": 500,
+    }
+
+    @classmethod
+    def check_spaces(cls, obs_space, action_space) -> None:
+        check_continuous("td3", obs_space, action_space)
+
+    def __init__(self, config: TD3Config, obs_space, action_space, n_envs: int, seed: int,
+                 total_steps: int = 0) -> None:
+        super().__init__(config, obs_space, action_space, n_envs, seed, total_steps)
+        self.box = UnitBox(action_space)
+        dim = action_space.shape[0]
+        hidden, act = config.hidden_sizes, config.activation
+        self.actor = DeterministicActor(obs_space, dim, hidden, act)
+        self.actor_target = DeterministicActor(obs_space, dim, hidden, act)
+        self.critic = TwinQ(obs_space, dim, hidden, act)
+        self.critic_target = TwinQ(obs_space, dim, hidden, act)
+        for online, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
+            target.load_state_dict(online.state_dict())
+            target.requires_grad_(False)
+        self.actor_optimizer = make_adam(self.actor.parameters(), config.lr)
+        self.critic_optimizer = make_adam(self.critic.parameters(), config.lr)
+        self.critic_params = list(self.critic.parameters())
+        self.actor_params = list(self.actor.parameters())
+        self._actor_loss = torch.tensor(float("nan"))
+
+    # ---- acting ---------------------------------------------------------------------
+    @torch.no_grad()
+    def policy(self, obs, deterministic: bool) -> np.ndarray:
+        unit = self.actor(self.to_tensor(obs)).numpy()
+        if not deterministic:  # Gaussian exploration noise
+            unit = np.clip(unit + self.config.action_noise * self.rng.standard_normal(unit.shape), -1, 1)
+        return self.box.to_env(unit)
+
+    @torch.no_grad()
+    def predict_values(self, obs) -> np.ndarray:
+        """Q(s, mu(s)), the smaller of the twin critics."""
+        obs_t = self.to_tensor(obs)
+        return self.critic(obs_t, self.actor(obs_t)).min(0).values.numpy()
+
+    def stored_action(self, action: np.ndarray) -> np.ndarray:
+        return self.box.to_unit(action)
+
+    # ---- learning -------------------------------------------------------------------
+    def learn(self, batch, record: bool) -> dict[str, torch.Tensor]:
+        c = self.config
+        with torch.no_grad():
+            # target policy smoothing: clipped noise on the target action
+            noise = (torch.randn_like(batch.actions) * c.target_policy_noise).clamp(
+                -c.target_noise_clip, c.target_noise_clip)
+            next_action = (self.actor_target(batch.next_obs) + noise).clamp(-1.0, 1.0)
+            # clipped double-Q target y = r + gamma (1 - terminated) min_j Q_target_j(s', a')
+            next_q = self.critic_target(batch.next_obs, next_action).min(0).values
+            target = batch.rewards + batch.discounts * next_q
+        q = self.critic(batch.obs, batch.actions)  # [2, B]
+        td_error = q - target
+        critic_losses = (batch.weights * td_error.pow(2)).mean(1)
+        self.step_optimizer(self.critic_optimizer, critic_losses.sum(), self.critic_params)
+        self.set_priorities(batch, td_error.detach().mean(0))
+
+        if self.gradient_steps % c.policy_delay == 0:  # delayed policy and target updates
+            self.critic.requires_grad_(False)
+            actor_loss = -self.critic(batch.obs, self.actor(batch.obs))[0].mean()  # max Q_1(s, mu(s))
+            self.critic.requires_grad_(True)
+            self.step_optimizer(self.actor_optimizer, actor_loss, self.actor_params)
+            polyak_update([(self.actor, self.actor_target), (self.critic, self.critic_target)], c.tau)
+            self._actor_loss = actor_loss.detach()
+        if not record:
+            return {}
+        return {
+            "td3/actor_loss": self._actor_loss,
+            "td3/critic1_loss": critic_losses[0].detach(),
+            "td3/critic2_loss": critic_losses[1].detach(),
+            "td3/q_mean": q.detach().mean(),
+            "td3/target_mean": target.mean(),
+        }

@@ -1,0 +1,16 @@
+# RL-Zoo's DQN CartPole-v1 settings (rl-baselines3-zoo hyperparams/dqn.yml), in our names.
+# SB3 updates the target every 10 env steps, i.e. once after each round of 128 gradient steps.
+total_steps: 50000
+lr: 2.3e-3
+batch_size: 64
+buffer_size: 100000
+learning_starts: 1000
+gamma: 0.99
+target_update_interval: 128
+train_freq: 256
+gradient_steps: 128
+exploration_fraction: 0.16
+epsilon_start: 1.0
+epsilon_end: 0.04
+hidden_sizes: [256, 256]
+eval_every: 5000
