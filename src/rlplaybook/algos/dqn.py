@@ -23,7 +23,13 @@ import torch
 import torch.nn.functional as F
 from gymnasium import spaces
 
-from rlplaybook.algos.off_policy import OffPolicyAgent, OffPolicyConfig, make_adam, polyak_update
+from rlplaybook.algos.off_policy import (
+    FlatParameters,
+    OffPolicyAgent,
+    OffPolicyConfig,
+    make_adam,
+    polyak_update,
+)
 from rlplaybook.core.agent import Transition
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import EnvError
@@ -96,8 +102,8 @@ class DQN(OffPolicyAgent):
         # NoisyNet generators, checkpointed with the nets
         self.noise_generator = self.q_net.noise_generator
         self.target_noise_generator = self.target_net.noise_generator
-        self.optimizer = make_adam(self.q_net.parameters(), config.lr)
-        self.params = list(self.q_net.parameters())
+        self.optimizer = make_adam(self.q_net, lr=config.lr)
+        self.target_params = FlatParameters(self.target_net)
         # Bootstrapped DQN: the head that acts in each env's current episode
         self.active_head = self.rng.integers(0, self.n_heads, size=n_envs)
 
@@ -181,10 +187,10 @@ class DQN(OffPolicyAgent):
             loss = (weights * mask * per_sample).sum() / mask.sum().clamp(min=1.0)
         else:
             loss = (weights * per_sample).mean()
-        self.step_optimizer(self.optimizer, loss, self.params)
+        self.step_optimizer(self.optimizer, loss)
         self.set_priorities(batch, td_error.detach().mean(1))
         if self.gradient_steps % c.target_update_interval == 0:
-            polyak_update([(self.q_net, self.target_net)], c.tau)
+            polyak_update(self.optimizer.flat, self.target_params, c.tau)
         if not record:
             return {}
         with torch.no_grad():

@@ -19,8 +19,10 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
 from rlplaybook.algos.off_policy import (
+    FlatParameters,
     OffPolicyAgent,
     OffPolicyConfig,
     UnitBox,
@@ -51,11 +53,19 @@ class SACConfig(OffPolicyConfig):
                               f"alpha_max {self.alpha_max}]")
 
 
+class Temperature(nn.Module):
+    """alpha = exp(log_alpha): learning the log keeps alpha positive."""
+
+    def __init__(self, alpha_init: float) -> None:
+        super().__init__()
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(alpha_init)))
+
+
 class SAC(OffPolicyAgent):
     name = "sac"
     Config = SACConfig
     trainer_defaults: dict[str, Any] = {"n_envs": 1, "total_steps": 100_000}
-    checkpointed = ("actor", "critic", "critic_target", "log_alpha",
+    checkpointed = ("actor", "critic", "critic_target", "temperature",
                     "actor_optimizer", "critic_optimizer", "alpha_optimizer")
     probe_settings: dict[str, Any] = {
         "total_steps": 1_500, "learning_starts": 200, "batch_size": 64, "lr": 1e-3,
@@ -77,14 +87,14 @@ class SAC(OffPolicyAgent):
         self.critic_target = TwinQ(obs_space, dim, hidden, act)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
-        self.log_alpha = torch.tensor(math.log(config.alpha_init), requires_grad=True)
+        self.temperature = Temperature(config.alpha_init)
+        self.log_alpha = self.temperature.log_alpha
         self.log_alpha_range = (math.log(max(config.alpha_min, 1e-12)), math.log(config.alpha_max))
         self.target_entropy = -float(dim) if config.target_entropy is None else config.target_entropy
-        self.actor_optimizer = make_adam(self.actor.parameters(), config.lr)
-        self.critic_optimizer = make_adam(self.critic.parameters(), config.lr)
-        self.alpha_optimizer = make_adam([self.log_alpha], config.lr)
-        self.critic_params = list(self.critic.parameters())
-        self.actor_params = list(self.actor.parameters())
+        self.actor_optimizer = make_adam(self.actor, lr=config.lr)
+        self.critic_optimizer = make_adam(self.critic, lr=config.lr)
+        self.alpha_optimizer = make_adam(self.temperature, lr=config.lr)
+        self.critic_target_params = FlatParameters(self.critic_target)
 
     # ---- acting ---------------------------------------------------------------------
     @torch.no_grad()
@@ -114,7 +124,7 @@ class SAC(OffPolicyAgent):
         q = self.critic(batch.obs, batch.actions)  # [2, B], both critics in one pass
         td_error = q - target
         critic_losses = (batch.weights * td_error.pow(2)).mean(1)
-        self.step_optimizer(self.critic_optimizer, critic_losses.sum(), self.critic_params)
+        self.step_optimizer(self.critic_optimizer, critic_losses.sum())
         self.set_priorities(batch, td_error.detach().mean(0))
 
         dist = self.actor(batch.obs)
@@ -123,7 +133,7 @@ class SAC(OffPolicyAgent):
         q_pi = self.critic(batch.obs, action).min(0).values
         self.critic.requires_grad_(True)
         actor_loss = (alpha * log_prob - q_pi).mean()  # KL to exp(Q / alpha), seed §SAC
-        self.step_optimizer(self.actor_optimizer, actor_loss, self.actor_params)
+        self.step_optimizer(self.actor_optimizer, actor_loss)
 
         if c.learn_alpha:  # L(alpha) = E[-alpha (log pi + H_target)], seed §SAC
             alpha_loss = -(self.log_alpha.exp() * (log_prob.detach() + self.target_entropy)).mean()
@@ -131,7 +141,7 @@ class SAC(OffPolicyAgent):
             with torch.no_grad():
                 self.log_alpha.clamp_(*self.log_alpha_range)
         if self.gradient_steps % c.target_update_interval == 0:
-            polyak_update([(self.critic, self.critic_target)], c.tau)
+            polyak_update(self.critic_optimizer.flat, self.critic_target_params, c.tau)
         if not record:
             return {}
         with torch.no_grad():

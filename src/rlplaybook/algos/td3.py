@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from rlplaybook.algos.off_policy import (
+    FlatParameters,
     OffPolicyAgent,
     OffPolicyConfig,
     UnitBox,
@@ -68,10 +69,10 @@ class TD3(OffPolicyAgent):
         for online, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
             target.load_state_dict(online.state_dict())
             target.requires_grad_(False)
-        self.actor_optimizer = make_adam(self.actor.parameters(), config.lr)
-        self.critic_optimizer = make_adam(self.critic.parameters(), config.lr)
-        self.critic_params = list(self.critic.parameters())
-        self.actor_params = list(self.actor.parameters())
+        self.actor_optimizer = make_adam(self.actor, lr=config.lr)
+        self.critic_optimizer = make_adam(self.critic, lr=config.lr)
+        self.actor_target_params = FlatParameters(self.actor_target)
+        self.critic_target_params = FlatParameters(self.critic_target)
         self._actor_loss = torch.tensor(float("nan"))
 
     # ---- acting ---------------------------------------------------------------------
@@ -105,15 +106,16 @@ class TD3(OffPolicyAgent):
         q = self.critic(batch.obs, batch.actions)  # [2, B]
         td_error = q - target
         critic_losses = (batch.weights * td_error.pow(2)).mean(1)
-        self.step_optimizer(self.critic_optimizer, critic_losses.sum(), self.critic_params)
+        self.step_optimizer(self.critic_optimizer, critic_losses.sum())
         self.set_priorities(batch, td_error.detach().mean(0))
 
         if self.gradient_steps % c.policy_delay == 0:  # delayed policy and target updates
             self.critic.requires_grad_(False)
             actor_loss = -self.critic(batch.obs, self.actor(batch.obs))[0].mean()  # max Q_1(s, mu(s))
             self.critic.requires_grad_(True)
-            self.step_optimizer(self.actor_optimizer, actor_loss, self.actor_params)
-            polyak_update([(self.actor, self.actor_target), (self.critic, self.critic_target)], c.tau)
+            self.step_optimizer(self.actor_optimizer, actor_loss)
+            polyak_update(self.actor_optimizer.flat, self.actor_target_params, c.tau)
+            polyak_update(self.critic_optimizer.flat, self.critic_target_params, c.tau)
             self._actor_loss = actor_loss.detach()
         if not record:
             return {}

@@ -1,0 +1,175 @@
+"""Hindsight relabelling and the bit-flipping env: what is relabelled, with which goal and
+reward, and (slow) that DQN + HER solves 15 bits where DQN alone does not."""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from rlplaybook.buffers.her import HerReplayBuffer, sparse_goal_reward
+from rlplaybook.core.errors import ConfigError, EnvError
+from rlplaybook.envs.bitflip import BitFlipEnv
+from rlplaybook.envs.make import register_envs
+from rlplaybook.experiment import run
+
+GOAL = spaces.Box(-1000, 1000, shape=(1,), dtype=np.float32)
+GOAL_SPACE = spaces.Dict({"observation": GOAL, "achieved_goal": GOAL, "desired_goal": GOAL})
+UNSET = 999.0  # the desired goal every real transition carries, so relabelled ones stand out
+
+
+def goal_reward(achieved, desired, info=None):
+    return -(np.abs(achieved - desired)[..., 0] > 0.5).astype(np.float32)
+
+
+def her_buffer(strategy="future", k=4, terminal_on_success=True, seed=0):
+    return HerReplayBuffer(100, 1, GOAL_SPACE, spaces.Discrete(2), compute_reward=goal_reward,
+                           strategy=strategy, k=k, terminal_on_success=terminal_on_success, seed=seed)
+
+
+def add_episode(buffer, start, length, finish=True):
+    """Steps start..start+length-1; the achieved goal after step t is t + 1."""
+    for t in range(start, start + length):
+        obs = {"observation": np.array([[t]], np.float32), "achieved_goal": np.array([[t]], np.float32),
+               "desired_goal": np.array([[UNSET]], np.float32)}
+        nxt = {key: value.copy() for key, value in obs.items()}
+        nxt["achieved_goal"] += 1
+        last = finish and t == start + length - 1
+        buffer.add(obs, np.array([0]), np.array([-1.0]), nxt, np.array([False]), np.array([last]))
+
+
+def relabelled(buffer, n=4000):
+    data = buffer.gather(buffer.rng.integers(0, buffer.size, n))
+    goal = data["obs"]["desired_goal"][:, 0]
+    return data, goal != UNSET
+
+
+@pytest.mark.parametrize("strategy", ["future", "final", "episode"])
+def test_relabelled_goals_come_from_the_right_steps_of_the_same_episode(strategy):
+    buffer = her_buffer(strategy)
+    add_episode(buffer, 0, 5)  # achieved goals 1..5
+    add_episode(buffer, 5, 4)  # achieved goals 6..9
+    data, mask = relabelled(buffer)
+    assert 0.75 < mask.mean() < 0.85  # k / (k + 1) with k = 4
+    step = data["obs"]["observation"][mask, 0]
+    goal = data["obs"]["desired_goal"][mask, 0]
+    assert np.array_equal(goal, data["next_obs"]["desired_goal"][mask, 0])
+    episode_first = np.where(step < 5, 0, 5)
+    episode_last = np.where(step < 5, 4, 8)
+    if strategy == "final":
+        assert np.array_equal(goal, episode_last + 1)
+    elif strategy == "future":
+        assert np.all((goal >= step + 1) & (goal <= episode_last + 1))
+    else:
+        assert np.all((goal >= episode_first + 1) & (goal <= episode_last + 1))
+        assert np.any(goal < step + 1)  # earlier goals of the episode do occur
+
+
+def test_relabelled_rewards_and_terminals_are_recomputed():
+    buffer = her_buffer("future")
+    add_episode(buffer, 0, 6)
+    data, mask = relabelled(buffer)
+    achieved = data["next_obs"]["achieved_goal"][mask]
+    goal = data["obs"]["desired_goal"][mask]
+    np.testing.assert_array_equal(data["rewards"][mask], goal_reward(achieved, goal))
+    reached = data["rewards"][mask] == 0.0
+    assert reached.any() and (~reached).any()
+    np.testing.assert_allclose(data["discounts"][mask], np.where(reached, 0.0, buffer.gamma))
+    np.testing.assert_array_equal(data["rewards"][~mask], -1.0)  # real transitions untouched
+
+    no_terminal = her_buffer("future", terminal_on_success=False)
+    add_episode(no_terminal, 0, 6)
+    data, mask = relabelled(no_terminal)
+    np.testing.assert_allclose(data["discounts"], no_terminal.gamma)
+
+
+def test_an_unfinished_episode_is_not_relabelled():
+    buffer = her_buffer("final")
+    add_episode(buffer, 0, 5, finish=False)
+    _, mask = relabelled(buffer)
+    assert not mask.any()
+
+
+def test_her_rejects_non_goal_spaces_and_n_step():
+    with pytest.raises(EnvError, match="desired_goal"):
+        HerReplayBuffer(10, 1, GOAL, spaces.Discrete(2), compute_reward=goal_reward)
+    with pytest.raises(ConfigError, match="n_step=1"):
+        run.resolve("dqn", "rlplaybook/BitFlip-v0", sets={"her": True, "n_step": 3})
+    with pytest.raises(ConfigError, match="choose one"):
+        run.resolve("dqn", "rlplaybook/BitFlip-v0", sets={"her": True, "prioritized": True})
+
+
+# ---- the bit-flipping env ----------------------------------------------------------------
+def test_bit_flipping_env_dynamics_rewards_and_limits():
+    env = BitFlipEnv(n_bits=4)
+    obs, info = env.reset(seed=0)
+    assert set(obs) == {"observation", "achieved_goal", "desired_goal"}
+    assert env.observation_space.contains(obs) and not info["is_success"]
+    assert not np.array_equal(obs["observation"], obs["desired_goal"])
+    wrong = np.flatnonzero(obs["observation"] != obs["desired_goal"])
+    reward = None
+    for i, bit in enumerate(wrong):  # flip exactly the wrong bits: success on the last one
+        obs, reward, terminated, truncated, info = env.step(int(bit))
+        assert terminated == (i == len(wrong) - 1) and not truncated
+    assert reward == 0.0 and info["is_success"]
+    env.reset(seed=1)
+    env.state, env.goal = np.zeros(4, np.int8), np.array([1, 1, 0, 0], np.int8)
+    ends = [env.step(2)[2:4] for _ in range(4)]  # bit 2 back and forth: never the goal
+    assert ends == [(False, False)] * 3 + [(False, True)]  # truncated after n = 4 steps
+
+
+def test_compute_reward_is_vectorised_and_matches_the_sparse_rule():
+    env = BitFlipEnv(n_bits=7)
+    rng = np.random.default_rng(0)
+    achieved = rng.integers(0, 2, (50, 7)).astype(np.int8)
+    desired = achieved.copy()
+    desired[::2, 3] ^= 1
+    want = np.where(np.arange(50) % 2 == 0, -1.0, 0.0)
+    np.testing.assert_array_equal(env.compute_reward(achieved, desired, {}), want)
+    np.testing.assert_array_equal(sparse_goal_reward(0.05)(achieved, desired, {}), want)
+
+
+def test_bitflip_is_registered_and_takes_n_bits():
+    register_envs()
+    env = gym.make("rlplaybook/BitFlip-v0", n_bits=6)
+    assert env.action_space.n == 6
+    assert env.observation_space["desired_goal"].n == 6
+
+
+def test_bound_env_reward_is_used_for_relabelling():
+    spec = run.resolve("dqn", "rlplaybook/BitFlip-v0",
+                       sets={"her": True, "her_reward": "env", "env_kwargs": {"n_bits": 4}})
+    agent = run.build_agent(spec)
+    achieved, desired = np.zeros((2, 4), np.int8), np.array([[0, 0, 0, 0], [1, 0, 0, 0]], np.int8)
+    with pytest.raises(ConfigError, match="bind_env"):
+        agent.buffer.compute_reward(achieved, desired, {})
+    agent.bind_env(BitFlipEnv(n_bits=4))
+    np.testing.assert_array_equal(agent.buffer.compute_reward(achieved, desired, {}), [0.0, -1.0])
+
+
+# ---- learning -----------------------------------------------------------------------------
+def train_bitflip(tmp_path, her: bool, name: str):
+    spec = run.resolve("dqn", "rlplaybook/BitFlip-v0", sets={"tensorboard": False, "her": her},
+                       flags={"seed": 0})
+    start = time.perf_counter()
+    summary, _ = run.train(spec, str(tmp_path / name), console=False)
+    return summary, time.perf_counter() - start, spec.trainer.total_steps
+
+
+@pytest.mark.slow
+def test_dqn_with_her_solves_15_bits(tmp_path):
+    """Budget: the shipped preset (n_bits=15, stops at an evaluation success >= 0.9, at most
+    its total_steps); ~1-2 min on a 2-core CPU."""
+    summary, wall, budget = train_bitflip(tmp_path, her=True, name="her")
+    assert summary["eval/success_rate"] >= 0.9, (summary, wall)
+    assert summary["time/steps"] <= budget
+
+
+@pytest.mark.slow
+def test_dqn_without_her_fails_15_bits_on_the_same_budget(tmp_path):
+    """Same preset and budget with her=false: the sparse reward never shows the way."""
+    summary, wall, _ = train_bitflip(tmp_path, her=False, name="plain")
+    assert summary["eval/success_rate"] < 0.1, (summary, wall)
