@@ -28,6 +28,7 @@ class A2CConfig(OnPolicyConfig):
 class A2C(OnPolicyAgent):
     name = "a2c"
     Config = A2CConfig
+    probe_settings = {**OnPolicyAgent.probe_settings, "n_steps": 5, "total_steps": 12_000}
 
     def make_optimizer(self) -> torch.optim.Optimizer:
         if self.config.optimizer == "rmsprop":

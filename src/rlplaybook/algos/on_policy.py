@@ -50,6 +50,9 @@ class OnPolicyAgent:
     trainer_defaults: dict[str, Any] = {"n_envs": 8}
     per_episode_logging = False
     uses_rollout_buffer = True
+    # `rlplaybook probe`: small, fast updates on one-step envs
+    probe_settings: dict[str, Any] = {"n_envs": 4, "n_steps": 32, "lr": 3e-3, "lr_schedule": "constant",
+                                      "ent_coef": 0.0, "total_steps": 6_000}
 
     def __init__(self, config, obs_space, action_space, n_envs: int, seed: int,
                  total_steps: int = 1) -> None:

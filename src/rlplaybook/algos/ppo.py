@@ -39,6 +39,7 @@ class PPOConfig(OnPolicyConfig):
 class PPO(OnPolicyAgent):
     name = "ppo"
     Config = PPOConfig
+    probe_settings = {**OnPolicyAgent.probe_settings, "batch_size": 64, "n_epochs": 4}
 
     def learn(self) -> dict[str, float]:
         c = self.config

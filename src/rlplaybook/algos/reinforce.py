@@ -39,6 +39,7 @@ class REINFORCE(OnPolicyAgent):
     name = "reinforce"
     Config = REINFORCEConfig
     uses_rollout_buffer = False
+    probe_settings = {"n_envs": 4, "lr": 3e-3, "episodes_per_update": 16, "total_steps": 8_000}
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
