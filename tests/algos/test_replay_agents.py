@@ -20,9 +20,9 @@ WALL_CLOCK = {"time/wall_clock", "time/fps"}
 SMALL = {"hidden_sizes": (32, 32), "learning_starts": 200, "batch_size": 32, "log_every": 200,
          "tensorboard": False, "progress": "off"}
 CASES = {
-    "dqn": ("CartPole-v1", {"train_freq": 1, "target_update_interval": 50}),
+    "dqn": ("CartPole-v1", {"train_freq": 1, "gradient_steps": 1, "target_update_interval": 50}),
     "dqn-all-variants": ("CartPole-v1", {
-        "train_freq": 1, "double_q": True, "dueling": True, "prioritized": True, "noisy": True,
+        "train_freq": 1, "gradient_steps": 1, "double_q": True, "dueling": True, "prioritized": True, "noisy": True,
         "bootstrap_heads": 3, "n_step": 3, "exploration": "boltzmann", "tau": 0.1,
         "target_update_interval": 1}),
     "sac": ("Pendulum-v1", {}),

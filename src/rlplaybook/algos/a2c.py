@@ -39,8 +39,7 @@ class A2C(OnPolicyAgent):
         c = self.config
         lr = self.scheduled_lr()
         ent_coef = self.scheduled_ent_coef()
-        batch = next(self.buffer.minibatches(c.n_steps * self.n_envs, self.rng))
-        dist, value = self.net.dist_and_value(batch.obs, batch.masks)
+        batch, dist, value = next(self.minibatch_views(c.n_steps * self.n_envs))
         adv = batch.advantages
         if c.normalize_advantages:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)

@@ -11,6 +11,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from gymnasium import spaces
 
 from rlplaybook.buffers.rollout import RolloutBuffer, explained_variance
 from rlplaybook.core.agent import Transition
@@ -56,18 +57,28 @@ class OnPolicyAgent:
 
     def __init__(self, config, obs_space, action_space, n_envs: int, seed: int,
                  total_steps: int = 1) -> None:
-        if config.recurrent:
-            raise ConfigError("recurrent=true is not wired into this algorithm's update yet")
+        if config.normalize_obs and isinstance(obs_space, spaces.Dict):
+            raise ConfigError("normalize_obs=true supports Box observations, not Dict ones")
         self.config, self.obs_space, self.action_space = config, obs_space, action_space
         self.n_envs, self.total_steps = n_envs, max(1, total_steps)
         self.rng = np.random.default_rng(seed)
         self.net = ActorCritic(
             obs_space, action_space, config.hidden_sizes, config.activation,
-            shared=config.shared_network, squash=config.squash, log_std_init=config.log_std_init,
+            shared=config.shared_network, recurrent=config.recurrent, squash=config.squash,
+            log_std_init=config.log_std_init,
         )
         self.optimizer = self.make_optimizer()
-        self.buffer = (RolloutBuffer(config.n_steps, n_envs, obs_space, action_space)
+        # invalid-action masks come from a Dict observation's "action_mask" key or from
+        # info["action_mask"] of the previous step
+        self.mask_size = getattr(self.net.action_head, "mask_size", None)
+        self.buffer = (RolloutBuffer(config.n_steps, n_envs, obs_space, action_space,
+                                     action_mask_size=self.mask_size, state_size=self.net.state_size)
                        if self.uses_rollout_buffer else None)
+        self.recurrent = config.recurrent
+        self._state = self.net.initial_state(n_envs) if self.recurrent else None
+        self._starts = np.ones(n_envs, dtype=np.float32)  # which envs begin an episode next
+        self._eval_state = None
+        self._info_mask = None
         self.obs_rms = RunningMeanStd(obs_space.shape) if config.normalize_obs else None
         self.reward_norm = ReturnNormalizer(n_envs, config.gamma) if config.normalize_reward else None
         self.steps = 0
@@ -94,38 +105,73 @@ class OnPolicyAgent:
             self.obs_rms.update(obs)
         return self.obs_rms.normalize(obs, self.config.clip_obs).astype(np.float32)
 
-    def act(self, obs, deterministic: bool = False) -> np.ndarray:
+    def action_mask(self, obs, from_info: bool = True) -> np.ndarray | None:
+        if isinstance(obs, dict) and "action_mask" in obs:
+            return np.asarray(obs["action_mask"], dtype=bool)
+        return self._info_mask if from_info else None
+
+    def act(self, obs, deterministic: bool = False, episode_starts=None) -> np.ndarray:
+        """Training acts update the normalizer and the GRU state; evaluation acts
+        (deterministic) use their own state, reset where `episode_starts` says so."""
         obs_in = self.normalize(obs, update=not deterministic)
-        result = self.net.act(obs_in, deterministic=deterministic)
+        mask = self.action_mask(obs, from_info=not deterministic)  # eval infos are not seen
+        if not self.recurrent:
+            result = self.net.act(obs_in, mask, deterministic)
+        elif deterministic:
+            n = len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
+            if self._eval_state is None or len(self._eval_state) != n:
+                self._eval_state = self.net.initial_state(n)
+            starts = np.ones(n) if episode_starts is None else np.asarray(episode_starts)
+            result = self.net.act(obs_in, mask, True, self._eval_state, starts)
+            self._eval_state = result.state
+        else:
+            result = self.net.act(obs_in, mask, False, self._state, self._starts)
         if not deterministic:
-            self._pending = (obs_in, result)
+            self._pending = (obs_in, result, mask)
         return self.net.env_action(result.actions)
 
-    @torch.inference_mode()
-    def predict_values(self, obs) -> np.ndarray:
-        return self.net.value(self.normalize(obs, update=False)).numpy()
+    @torch.no_grad()
+    def predict_values(self, obs, state=None) -> np.ndarray:
+        obs_in = self.normalize(obs, update=False)
+        if not self.recurrent:
+            return self.net.value(obs_in).numpy()
+        n = len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
+        state = self.net.initial_state(n) if state is None else state
+        return self.net.value(obs_in, state, np.zeros(n, dtype=np.float32)).numpy()
 
     def observe(self, tr: Transition) -> None:
-        obs_in, result = self._pending
+        obs_in, result, mask = self._pending
         reward = tr.reward
         if self.reward_norm is not None:
             reward = self.reward_norm(reward, tr.done)
         # truncated episodes bootstrap from V(s_T); s_T is tr.next_obs (the true final obs)
-        bootstrap = self.predict_values(tr.next_obs) if tr.truncated.any() else None
+        bootstrap = None
+        if tr.truncated.any():
+            bootstrap = self.predict_values(tr.next_obs, result.state)
         self.buffer.add(obs_in, result.actions, reward, tr.terminated, tr.truncated,
-                        result.values, result.log_probs, bootstrap)
+                        result.values, result.log_probs, bootstrap, mask)
         self.steps += self.n_envs
         self._last_next_obs = tr.next_obs
+        self._after_step(tr, result)
+
+    def _after_step(self, tr: Transition, result) -> None:
+        if self.recurrent:
+            self._state = result.state
+        self._starts = tr.done.astype(np.float32)
+        info_mask = tr.infos.get("action_mask") if isinstance(tr.infos, dict) else None
+        self._info_mask = None if info_mask is None else np.asarray(info_mask, dtype=bool)
 
     # ---- learning -------------------------------------------------------------------
     def update(self) -> dict[str, float] | None:
         if not self.buffer.full:
             return None
         self.buffer.compute_returns_and_advantages(
-            self.predict_values(self._last_next_obs), self.config.gamma, self.config.gae_lambda
+            self.predict_values(self._last_next_obs, self._state), self.config.gamma,
+            self.config.gae_lambda,
         )
         metrics = self.learn()
-        self.buffer.reset()
+        # a recurrent policy replays each rollout from the state it started in
+        self.buffer.reset(self._state.numpy() if self.recurrent else None, self._starts > 0)
         self.updates += 1
         return metrics
 
@@ -152,6 +198,23 @@ class OnPolicyAgent:
         """Global-norm clipping; returns the norm before clipping (optim/grad_norm)."""
         max_norm = self.config.max_grad_norm or float("inf")
         return float(torch.nn.utils.clip_grad_norm_(self.net.parameters(), max_norm))
+
+    def minibatch_views(self, batch_size: int):
+        """Shuffled minibatches as (batch, dist, value): flat samples for a feed-forward
+        policy; groups of whole env sequences replayed through the GRU for a recurrent one."""
+        if not self.recurrent:
+            for mb in self.buffer.minibatches(batch_size, self.rng):
+                yield mb, *self.net.dist_and_value(mb.obs, mb.masks)
+            return
+        n_groups = min(self.n_envs, max(1, self.n_envs * self.config.n_steps // batch_size))
+        for mb in self.buffer.sequence_minibatches(n_groups, self.rng):
+            dist, value = self.net.evaluate_sequence(mb.obs, mb.initial_state, mb.episode_starts, mb.masks)
+            flat = mb._replace(
+                actions=mb.actions.reshape(-1, *mb.actions.shape[2:]),
+                old_log_probs=mb.old_log_probs.reshape(-1), old_values=mb.old_values.reshape(-1),
+                advantages=mb.advantages.reshape(-1), returns=mb.returns.reshape(-1),
+            )
+            yield flat, dist, value
 
     def rollout_stats(self) -> dict[str, float]:
         """Advantage, TD-error and critic-fit diagnostics of the rollout just collected."""

@@ -51,8 +51,7 @@ class PPO(OnPolicyAgent):
         epochs_run = 0
         for _ in range(c.n_epochs):
             epoch_kl = []
-            for mb in self.buffer.minibatches(c.batch_size, self.rng):
-                dist, value = self.net.dist_and_value(mb.obs, mb.masks)
+            for mb, dist, value in self.minibatch_views(c.batch_size):
                 log_prob = dist.log_prob(mb.actions)
                 log_ratio = log_prob - mb.old_log_probs
                 ratio = log_ratio.exp()

@@ -18,10 +18,12 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from gymnasium import spaces
 
 from rlplaybook.algos.on_policy import OnPolicyAgent, OnPolicyConfig
 from rlplaybook.core.agent import Transition
 from rlplaybook.core.config import param
+from rlplaybook.core.errors import ConfigError
 from rlplaybook.core.returns import reward_to_go
 
 
@@ -41,19 +43,24 @@ class REINFORCE(OnPolicyAgent):
     uses_rollout_buffer = False
     probe_settings = {"n_envs": 4, "lr": 3e-3, "episodes_per_update": 16, "total_steps": 8_000}
 
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
+    def __init__(self, config, obs_space, action_space, *args, **kwargs) -> None:
+        if config.recurrent:
+            raise ConfigError("reinforce does not support recurrent=true (use ppo or a2c)")
+        if isinstance(obs_space, spaces.Dict):
+            raise ConfigError(f"reinforce supports array observations, not {obs_space}")
+        super().__init__(config, obs_space, action_space, *args, **kwargs)
         self._episodes: list[list[tuple[Any, np.ndarray]]] = [[] for _ in range(self.n_envs)]
         self._started_at = np.zeros(self.n_envs, dtype=np.int64)  # update count at episode start
         self._rewards: list[list[float]] = [[] for _ in range(self.n_envs)]
         self._batch: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
     def observe(self, tr: Transition) -> None:
-        obs_in, result = self._pending
+        obs_in, result, _mask = self._pending
         self.steps += self.n_envs
         for i in range(self.n_envs):
             self._episodes[i].append((obs_in[i], result.actions[i]))
             self._rewards[i].append(float(tr.reward[i]))
+        self._after_step(tr, result)
         for i in np.flatnonzero(tr.done):
             if self._started_at[i] == self.updates:  # collected by the current policy only
                 tail = 0.0

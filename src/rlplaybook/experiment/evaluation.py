@@ -37,9 +37,15 @@ def evaluate(
         finished = np.zeros(k, dtype=np.int64)
         ep_return = np.zeros(k)
         ep_length = np.zeros(k, dtype=np.int64)
+        recurrent = getattr(agent, "recurrent", False)  # memory must reset per episode
+        starts = np.ones(k, dtype=bool)
         while not (finished >= quota).all():
-            action = agent.act(obs, deterministic=True)
+            if recurrent:
+                action = agent.act(obs, deterministic=True, episode_starts=starts)
+            else:
+                action = agent.act(obs, deterministic=True)
             obs, reward, terminated, truncated, info = envs.step(action)
+            starts = terminated | truncated
             ep_return += reward
             ep_length += 1
             for i in np.flatnonzero(terminated | truncated):
