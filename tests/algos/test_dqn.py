@@ -144,6 +144,7 @@ def test_acting_uses_the_episodes_head():
 
 # ---- learning -----------------------------------------------------------------------------
 VARIANTS = {
+    "vanilla": {"double_q": False},
     "double": {"double_q": True},
     "dueling": {"dueling": True},
     "prioritized": {"prioritized": True},
@@ -155,7 +156,7 @@ VARIANTS = {
 @pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_every_dqn_variant_passes_the_discrete_probes(variant):
-    """Budget: DQN.probe_settings (2,000 env steps) per probe, 5 probes; ~30 s per variant."""
+    """Budget: DQN.probe_settings (2,000 env steps) per probe, 5 probes; ~25 s per variant."""
     names = applicable_probes("dqn")
     assert len(names) == 5 and not any(n.endswith("Continuous") for n in names)
     failures = [r["message"] for r in (run_probe("dqn", n, seed=0, overrides=VARIANTS[variant])

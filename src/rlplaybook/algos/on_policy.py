@@ -95,7 +95,8 @@ class OnPolicyAgent:
         make_action_head(action_space, 8)
 
     def make_optimizer(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(self.net.parameters(), lr=self.config.lr, eps=1e-5)
+        # fused: one kernel for all parameters; per-op overhead dominates with nets this small
+        return torch.optim.Adam(self.net.parameters(), lr=self.config.lr, eps=1e-5, fused=True)
 
     # ---- acting ---------------------------------------------------------------------
     def normalize(self, obs, update: bool):

@@ -46,14 +46,12 @@ class PPO(OnPolicyAgent):
         lr = self.scheduled_lr()
         ent_coef = self.scheduled_ent_coef()
         clip = anneal(c.clip_schedule, c.clip_eps, 0.0, self.progress) or 1e-8
-        sums: dict[str, torch.Tensor] = {}
-        n_minibatches = 0
+        losses, log_ratios, grad_norms = [], [], []
         epochs_run = 0
         for _ in range(c.n_epochs):
-            epoch_kl = []
+            epoch_start = len(log_ratios)
             for mb, dist, value in self.minibatch_views(c.batch_size):
-                log_prob = dist.log_prob(mb.actions)
-                log_ratio = log_prob - mb.old_log_probs
+                log_ratio = dist.log_prob(mb.actions) - mb.old_log_probs
                 ratio = log_ratio.exp()
                 adv = mb.advantages
                 if c.normalize_advantages:
@@ -71,28 +69,25 @@ class PPO(OnPolicyAgent):
 
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                grad_norm = self.clip_gradients()
+                grad_norms.append(self.clip_gradients())
                 self.optimizer.step()
-
-                with torch.no_grad():
-                    approx_kl = ((ratio - 1.0) - log_ratio).mean()  # k3 estimator, >= 0
-                    stats = {
-                        "ppo/policy_loss": policy_loss,
-                        "ppo/value_loss": value_loss,
-                        "ppo/entropy": entropy,
-                        "ppo/approx_kl": approx_kl,
-                        "ppo/kl_mean": -log_ratio.mean(),  # k1 estimator of KL(old || new)
-                        "ppo/clip_fraction": ((ratio - 1.0).abs() > clip).float().mean(),
-                        "optim/grad_norm": torch.tensor(grad_norm),
-                    }
-                for key, value_ in stats.items():
-                    sums[key] = sums.get(key, 0.0) + value_.detach()
-                epoch_kl.append(approx_kl)
-                n_minibatches += 1
+                # diagnostics are reduced once after the epochs, not per minibatch
+                losses.append(torch.stack([policy_loss, value_loss, entropy]).detach())
+                log_ratios.append(log_ratio.detach())
             epochs_run += 1
-            if c.target_kl is not None and torch.stack(epoch_kl).mean() > c.target_kl:
+            if c.target_kl is not None and approx_kl(torch.cat(log_ratios[epoch_start:])) > c.target_kl:
                 break
-        metrics = {k: float(v) / n_minibatches for k, v in sums.items()}
+        policy_loss, value_loss, entropy = torch.stack(losses).mean(0).tolist()
+        log_ratio = torch.cat(log_ratios)
+        metrics = {
+            "ppo/policy_loss": policy_loss,
+            "ppo/value_loss": value_loss,
+            "ppo/entropy": entropy,
+            "ppo/approx_kl": approx_kl(log_ratio),
+            "ppo/kl_mean": float(-log_ratio.mean()),  # k1 estimator of KL(old || new)
+            "ppo/clip_fraction": float(((log_ratio.exp() - 1.0).abs() > clip).float().mean()),
+            "optim/grad_norm": sum(grad_norms) / len(grad_norms),
+        }
         metrics.update(self.rollout_stats())
         metrics.update({
             "optim/lr_policy": lr,
@@ -101,3 +96,8 @@ class PPO(OnPolicyAgent):
             "ppo/epochs": epochs_run,
         })
         return metrics
+
+
+def approx_kl(log_ratio: torch.Tensor) -> float:
+    """KL(old || new) by the k3 estimator (ratio - 1) - log ratio: unbiased and >= 0."""
+    return float(((log_ratio.exp() - 1.0) - log_ratio).mean())

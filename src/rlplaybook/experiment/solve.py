@@ -30,15 +30,17 @@ def solve(method: str, env_id: str, overrides: dict[str, Any]) -> dict[str, Any]
     env = make_env(env_id)
     try:
         mdp = MDP.from_gymnasium(env, gamma=cfg.gamma)
+        n_states = int(env.observation_space.n)
     finally:
         env.close()
     if method == "value-iteration":
         result = value_iteration(mdp, tol=cfg.tol)
     else:
         result = policy_iteration(mdp)
+    # from_gymnasium appends one absorbing sink state for terminations: report the env's own
     return {
-        "V": np.asarray(result.V).tolist(),
-        "policy": np.asarray(result.policy).tolist(),
+        "V": np.asarray(result.V)[:n_states].tolist(),
+        "policy": np.asarray(result.policy)[:n_states].tolist(),
         "iterations": int(result.iterations),
     }
 
