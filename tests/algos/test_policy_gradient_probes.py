@@ -20,6 +20,6 @@ def test_a_value_probe_fails_when_the_values_are_wrong(monkeypatch):
     """The judge must be able to fail: a critic that always says 0 misses V(0) = 1."""
     from rlplaybook.algos.ppo import PPO
 
-    monkeypatch.setattr(PPO, "predict_values", lambda self, obs: obs[:, 0] * 0.0)
+    monkeypatch.setattr(PPO, "predict_values", lambda self, obs, state=None: obs[:, 0] * 0.0)
     result = run_probe("ppo", "Constant", seed=0, overrides={"total_steps": 256})
     assert not result["passed"] and "want 1.000" in result["message"]

@@ -66,8 +66,7 @@ def test_two_runs_with_one_seed_log_identical_metrics(case, tmp_path):
 def test_checkpoint_round_trip_restores_the_agent_and_its_replay(case, tmp_path):
     _, run_dir, trained = train(case, tmp_path, "run", replay_in_checkpoint=True)
     _, restored, ckpt = run.load_run(run_dir)  # torch.load(weights_only=True) inside
-    obs = trained.buffer.sample(16).obs
-    obs = {k: v.numpy() for k, v in obs.items()} if isinstance(obs, dict) else obs.numpy()
+    obs = trained.buffer.gather(np.arange(16))["obs"]  # no sampling: the rngs stay untouched
     np.testing.assert_array_equal(trained.act(obs, deterministic=True), restored.act(obs, deterministic=True))
     np.testing.assert_array_equal(trained.predict_values(obs), restored.predict_values(obs))
     assert restored.buffer.size == trained.buffer.size and restored.steps == trained.steps

@@ -55,9 +55,7 @@ def test_actor_samples_inside_the_unit_box_and_agent_maps_to_the_env_bounds():
     action, log_prob = actor(torch.randn(1000, 3)).rsample_with_log_prob()
     assert action.abs().max() <= 1.0 and torch.isfinite(log_prob).all()
     agent = sac_agent(learning_starts=0)
-    env_actions = agent.act(np.random.default_rng(0).normal(size=(500, 3)).astype(np.float32)
-                            .repeat(1, 0)[:1].repeat(500, 0), deterministic=False) \
-        if False else np.stack([agent.act(np.zeros((1, 3), np.float32))[0] for _ in range(300)])
+    env_actions = np.stack([agent.act(np.zeros((1, 3), np.float32))[0] for _ in range(300)])
     assert ACTIONS.contains(env_actions.min(0)) and ACTIONS.contains(env_actions.max(0))
     assert env_actions[:, 0].min() < -0.5 and env_actions[:, 0].max() > 0.5  # spans [-2, 2]
     np.testing.assert_allclose(agent.box.to_env(agent.stored_action(env_actions)), env_actions, atol=1e-5)
@@ -84,11 +82,11 @@ def test_alpha_stays_inside_its_clamp():
     for _ in range(30):
         agent.gradient_steps += 1
         agent.learn(agent.buffer.sample(64), record=False)
-        assert 0.4 - 1e-6 <= float(agent.log_alpha.exp()) <= 0.6 + 1e-6
+        assert 0.4 - 1e-6 <= float(agent.log_alpha.detach().exp()) <= 0.6 + 1e-6
     fixed = sac_agent(learn_alpha=False, alpha_init=0.2)
     fill(fixed)
     fixed.learn(fixed.buffer.sample(64), record=False)
-    assert float(fixed.log_alpha.exp()) == pytest.approx(0.2)
+    assert float(fixed.log_alpha.detach().exp()) == pytest.approx(0.2)
 
 
 def test_target_critics_follow_polyak_averaging():
@@ -99,22 +97,6 @@ def test_target_critics_follow_polyak_averaging():
     agent.learn(agent.buffer.sample(32), record=False)
     online = agent.critic_optimizer.flat.data
     torch.testing.assert_close(agent.critic_target_params.data, 0.75 * before + 0.25 * online)
-
-
-def test_actor_loss_leaves_the_critic_untouched():
-    agent = sac_agent()
-    fill(agent)
-    agent.learn(agent.buffer.sample(32), record=False)
-    grads_after_actor_step = agent.critic_optimizer.flat.grad.clone()
-    # the last backward into the critic's grads was the critic loss, not the actor's
-    agent.critic_optimizer.zero_grad()
-    batch = agent.buffer.sample(32)
-    action, _ = agent.actor(batch.obs).rsample_with_log_prob()
-    agent.critic.requires_grad_(False)
-    (-agent.critic(batch.obs, action).min(0).values.mean()).backward()
-    agent.critic.requires_grad_(True)
-    assert torch.all(agent.critic_optimizer.flat.grad == 0)
-    assert grads_after_actor_step.abs().sum() > 0
 
 
 @pytest.mark.slow

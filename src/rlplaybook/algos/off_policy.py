@@ -226,6 +226,14 @@ class ValueReturnTracker:
             self.returns[dones], self.discount[dones], self.estimate[dones] = 0.0, 1.0, np.nan
             self.starting |= dones
 
+    def state_dict(self) -> dict[str, Any]:
+        """Finished episodes only: a resumed run restarts its envs, so partial ones are gone."""
+        return {"estimates": list(self.recent_estimates), "returns": list(self.recent_returns)}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.recent_estimates.extend(float(x) for x in state["estimates"])
+        self.recent_returns.extend(float(x) for x in state["returns"])
+
     def metrics(self, prefix: str) -> dict[str, float]:
         if not self.recent_returns:
             return {}
@@ -368,11 +376,13 @@ class OffPolicyAgent:
 
     def flush_metrics(self) -> dict[str, float]:
         metrics: dict[str, float] = {}
-        if self._stats:
-            keys = self._stats[0].keys()
-            stacked = torch.stack([torch.stack([s[k] for k in keys]) for s in self._stats])
-            metrics = dict(zip(keys, stacked.float().mean(0).tolist()))
-            self._stats = []
+        by_key: dict[str, list[torch.Tensor]] = {}
+        for stats in self._stats:  # mean over the round's gradient steps that report a key
+            for key, value in stats.items():
+                by_key.setdefault(key, []).append(value)
+        for key, values in by_key.items():
+            metrics[key] = float(torch.stack(values).float().mean())
+        self._stats = []
         metrics.update(self.buffer.metrics())
         metrics.update(self.tracker.metrics(self.name))
         metrics["optim/gradient_steps"] = float(self.gradient_steps)
@@ -388,6 +398,7 @@ class OffPolicyAgent:
             "pending_rounds": self.pending_rounds,
             "next_log": self.next_log,
             "replay": self.buffer.state_dict(self.config.replay_in_checkpoint),
+            "value_tracker": self.tracker.state_dict(),
         })
         return state
 
@@ -399,6 +410,7 @@ class OffPolicyAgent:
         self.pending_rounds, self.next_log = int(state["pending_rounds"]), int(state["next_log"])
         self.buffer.load_state_dict(state["replay"])
         self.tracker = ValueReturnTracker(self.n_envs, self.config.gamma)
+        self.tracker.load_state_dict(state["value_tracker"])
 
 
 def _state_of(obj: Any) -> Any:

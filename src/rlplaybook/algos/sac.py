@@ -67,9 +67,11 @@ class SAC(OffPolicyAgent):
     trainer_defaults: dict[str, Any] = {"n_envs": 1, "total_steps": 100_000}
     checkpointed = ("actor", "critic", "critic_target", "temperature",
                     "actor_optimizer", "critic_optimizer", "alpha_optimizer")
+    # alpha starts small so the entropy bonus in the soft values (gamma alpha H at TwoStep's
+    # first state) stays inside the value probes' tolerance
     probe_settings: dict[str, Any] = {
         "total_steps": 1_500, "learning_starts": 200, "batch_size": 64, "lr": 1e-3,
-        "hidden_sizes": (64, 64), "log_every": 500,
+        "hidden_sizes": (64, 64), "log_every": 500, "alpha_init": 0.05,
     }
 
     @classmethod

@@ -73,7 +73,7 @@ class TD3(OffPolicyAgent):
         self.critic_optimizer = make_adam(self.critic, lr=config.lr)
         self.actor_target_params = FlatParameters(self.actor_target)
         self.critic_target_params = FlatParameters(self.critic_target)
-        self._actor_loss = torch.tensor(float("nan"))
+        self._actor_loss: torch.Tensor | None = None  # from the latest delayed actor update
 
     # ---- acting ---------------------------------------------------------------------
     @torch.no_grad()
@@ -119,8 +119,9 @@ class TD3(OffPolicyAgent):
             self._actor_loss = actor_loss.detach()
         if not record:
             return {}
+        actor_stats = {} if self._actor_loss is None else {"td3/actor_loss": self._actor_loss}
         return {
-            "td3/actor_loss": self._actor_loss,
+            **actor_stats,
             "td3/critic1_loss": critic_losses[0].detach(),
             "td3/critic2_loss": critic_losses[1].detach(),
             "td3/q_mean": q.detach().mean(),

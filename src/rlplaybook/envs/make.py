@@ -41,12 +41,22 @@ def check_env_id(env_id: str) -> None:
         raise EnvError(unknown("env id", env_id, gym.registry.keys(), limit=12))
 
 
-def make_env(env_id: str, env_kwargs: dict[str, Any] | None = None, **make_kwargs) -> gym.Env:
+def make_env(
+    env_id: str, env_kwargs: dict[str, Any] | None = None, frame_stack: int = 1, **make_kwargs
+) -> gym.Env:
     check_env_id(env_id)
     try:
-        return gym.make(env_id, **(env_kwargs or {}), **make_kwargs)
+        env = gym.make(env_id, **(env_kwargs or {}), **make_kwargs)
     except TypeError as exc:  # a bad keyword reaches the env's __init__
         raise EnvError(f"env {env_id!r} rejected env_kwargs {env_kwargs!r}: {exc}") from None
+    if frame_stack > 1:
+        from rlplaybook.envs.wrappers import FrameStack
+
+        try:
+            env = FrameStack(env, frame_stack)
+        except ValueError as exc:
+            raise EnvError(f"frame_stack={frame_stack} on {env_id!r}: {exc}") from None
+    return env
 
 
 def make_vec_env(
@@ -55,6 +65,7 @@ def make_vec_env(
     env_kwargs: dict[str, Any] | None = None,
     vectorization: str = "sync",
     default_time_limit: int | None = None,
+    frame_stack: int = 1,
 ) -> gym.vector.VectorEnv:
     """n_envs copies of env_id in one Sync- or AsyncVectorEnv with SAME_STEP autoreset.
 
@@ -63,12 +74,10 @@ def make_vec_env(
     check_env_id(env_id)
     if vectorization not in ("sync", "async"):
         raise EnvError(unknown("vectorization", vectorization, ["sync", "async"]))
-    kwargs = dict(env_kwargs or {})
+    limit = {}
     if default_time_limit is not None and gym.spec(env_id).max_episode_steps is None:
-        kwargs["max_episode_steps"] = default_time_limit
-    fns = [lambda: gym.make(env_id, **kwargs) for _ in range(n_envs)]
+        limit["max_episode_steps"] = default_time_limit
+    make_env(env_id, env_kwargs, frame_stack, **limit).close()  # fail here, not in a worker
+    fns = [lambda: make_env(env_id, env_kwargs, frame_stack, **limit) for _ in range(n_envs)]
     cls = gym.vector.SyncVectorEnv if vectorization == "sync" else gym.vector.AsyncVectorEnv
-    try:
-        return cls(fns, autoreset_mode=AutoresetMode.SAME_STEP)
-    except TypeError as exc:
-        raise EnvError(f"env {env_id!r} rejected env_kwargs {env_kwargs!r}: {exc}") from None
+    return cls(fns, autoreset_mode=AutoresetMode.SAME_STEP)

@@ -25,10 +25,12 @@ def evaluate(
     seed: int,
     env_kwargs: dict | None = None,
     max_parallel: int = 8,
+    frame_stack: int = 1,
 ) -> dict[str, float]:
     k = min(episodes, max_parallel)
     quota = np.array([episodes // k + (i < episodes % k) for i in range(k)])
-    envs = make_vec_env(env_id, k, env_kwargs, default_time_limit=EVAL_TIME_LIMIT)
+    envs = make_vec_env(env_id, k, env_kwargs, default_time_limit=EVAL_TIME_LIMIT,
+                        frame_stack=frame_stack)
     try:
         obs, _ = envs.reset(seed=seed)
         returns: list[float] = []

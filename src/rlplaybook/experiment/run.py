@@ -111,7 +111,7 @@ def resolve(
 def build_agent(spec: RunSpec) -> Any:
     """Check the env's spaces suit the algorithm, then construct the agent (seeded)."""
     cls = get_algorithm(spec.algo)
-    probe = make_env(spec.env, spec.trainer.env_kwargs)
+    probe = make_env(spec.env, spec.trainer.env_kwargs, spec.trainer.frame_stack)
     try:
         cls.check_spaces(probe.observation_space, probe.action_space)
         torch.manual_seed(spec.trainer.seed)
@@ -157,7 +157,7 @@ def train(
             )
     agent = build_agent(spec)
     envs = make_vec_env(spec.env, spec.trainer.n_envs, spec.trainer.env_kwargs,
-                        spec.trainer.vectorization)
+                        spec.trainer.vectorization, frame_stack=spec.trainer.frame_stack)
     if os.path.exists(run_dir) and overwrite:
         shutil.rmtree(run_dir)
     os.makedirs(run_dir, exist_ok=True)
@@ -184,7 +184,7 @@ def resume(
     agent.load_state_dict(ckpt["agent"])
     _truncate_metrics(os.path.join(run_dir, "metrics.jsonl"), int(ckpt["steps"]))
     envs = make_vec_env(spec.env, spec.trainer.n_envs, spec.trainer.env_kwargs,
-                        spec.trainer.vectorization)
+                        spec.trainer.vectorization, frame_stack=spec.trainer.frame_stack)
     if total_steps is not None:
         atomic_write_text(config_path, yaml.safe_dump(spec.to_dict(), sort_keys=False))
     logger = Logger.for_run(run_dir, spec.trainer.tensorboard, console=console, append=True)
@@ -254,6 +254,7 @@ def evaluate_run(run_dir: str, episodes: int | None = None,
     """Reload the saved agent and evaluate it greedily on the run's evaluation seeds."""
     spec, agent, ckpt = load_run(run_dir, checkpoint)
     result = evaluate(agent, spec.env, episodes or spec.trainer.eval_episodes,
-                      seed=eval_seed(spec.trainer.seed), env_kwargs=spec.trainer.env_kwargs)
+                      seed=eval_seed(spec.trainer.seed), env_kwargs=spec.trainer.env_kwargs,
+                      frame_stack=spec.trainer.frame_stack)
     result["time/steps"] = int(ckpt["steps"])
     return result

@@ -44,6 +44,7 @@ class TrainerConfig:
     keep_checkpoints: int = param(3, "step checkpoints kept on disk (oldest deleted)", min=1)
     stop_at_return: float | None = param(None, "stop once an evaluation mean reaches this")
     env_kwargs: dict = param({}, "keyword arguments passed to the env constructor")
+    frame_stack: int = param(1, "stack the last N observations (1: off)", min=1, max=64)
     episode_window: int = param(20, "recent episodes behind episode/return_mean", min=1)
     tensorboard: bool = param(True, "also write TensorBoard event files to tb/")
     progress: Literal["auto", "on", "off"] = param("auto", "live progress bar (auto: on a tty)")
@@ -173,6 +174,7 @@ class Trainer:
             episodes or self.config.eval_episodes,
             seed=eval_seed(self.config.seed),
             env_kwargs=self.config.env_kwargs,
+            frame_stack=self.config.frame_stack,
         )
         result["time/wall_clock"] = self.wall_clock()
         self.last_eval = result
