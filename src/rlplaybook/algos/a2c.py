@@ -48,11 +48,7 @@ class A2C(OnPolicyAgent):
         value_loss = 0.5 * (value - batch.returns).pow(2).mean()
         entropy = dist.entropy().mean()
         loss = policy_loss + c.vf_coef * value_loss - ent_coef * entropy
-
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = self.clip_gradients()
-        self.optimizer.step()
+        grad_norm = self.gradient_step(loss)
         return {
             "a2c/policy_loss": policy_loss.item(),
             "a2c/value_loss": value_loss.item(),

@@ -195,6 +195,15 @@ class OnPolicyAgent:
             return c.ent_coef
         return anneal("linear", c.ent_coef, c.ent_coef_final, self.progress)
 
+    def gradient_step(self, loss: torch.Tensor) -> float:
+        """Backprop `loss`, clip by global norm, take one optimizer step; returns the norm
+        before clipping (optim/grad_norm)."""
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        norm = self.clip_gradients()
+        self.optimizer.step()
+        return norm
+
     def clip_gradients(self) -> float:
         """Global-norm clipping; returns the norm before clipping (optim/grad_norm)."""
         max_norm = self.config.max_grad_norm or float("inf")

@@ -66,11 +66,7 @@ class PPO(OnPolicyAgent):
                                                  (clipped - mb.returns).pow(2)).mean()
                 entropy = dist.entropy().mean()
                 loss = policy_loss + c.vf_coef * value_loss - ent_coef * entropy
-
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                grad_norms.append(self.clip_gradients())
-                self.optimizer.step()
+                grad_norms.append(self.gradient_step(loss))
                 # diagnostics are reduced once after the epochs, not per minibatch
                 losses.append(torch.stack([policy_loss, value_loss, entropy]).detach())
                 log_ratios.append(log_ratio.detach())

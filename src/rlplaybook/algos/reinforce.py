@@ -21,6 +21,7 @@ import torch
 from gymnasium import spaces
 
 from rlplaybook.algos.on_policy import OnPolicyAgent, OnPolicyConfig
+from rlplaybook.buffers.rollout import explained_variance
 from rlplaybook.core.agent import Transition
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError
@@ -97,20 +98,15 @@ class REINFORCE(OnPolicyAgent):
         value_loss = 0.5 * (value - returns).pow(2).mean() if c.baseline else torch.zeros(())
         entropy = dist.entropy().mean()
         loss = policy_loss + c.vf_coef * value_loss - ent_coef * entropy
-
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = self.clip_gradients()
-        self.optimizer.step()
-        var_returns = returns.var()
-        ev = 1.0 - (returns - value.detach()).var() / var_returns if var_returns > 0 else torch.tensor(0.0)
+        grad_norm = self.gradient_step(loss)
         return {
             "reinforce/policy_loss": policy_loss.item(),
             "reinforce/value_loss": value_loss.item(),
             "reinforce/entropy": entropy.item(),
             "reinforce/episodes": len(self._batch),
             "adv/mean": float((returns - value.detach()).mean() if c.baseline else returns.mean()),
-            "explained_variance": float(ev) if c.baseline else 0.0,
+            "explained_variance": explained_variance(value.detach().numpy(), returns.numpy())
+            if c.baseline else 0.0,
             "optim/grad_norm": grad_norm,
             "optim/lr_policy": lr,
         }
