@@ -41,7 +41,16 @@ class PPO(OnPolicyAgent):
     Config = PPOConfig
     probe_settings = {**OnPolicyAgent.probe_settings, "batch_size": 64, "n_epochs": 4}
 
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        from rlplaybook.algos.ppo_fast import FastPPOUpdate, supports_fast_update  # imports this module
+
+        # the same update with hand-derived gradients for plain MLP policies (None: autograd)
+        self.fast_update = FastPPOUpdate(self) if supports_fast_update(self) else None
+
     def learn(self) -> dict[str, float]:
+        if self.fast_update is not None and self.fast_update.applies():
+            return self.fast_update.learn()
         c = self.config
         lr = self.scheduled_lr()
         ent_coef = self.scheduled_ent_coef()

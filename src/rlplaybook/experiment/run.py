@@ -114,6 +114,8 @@ def build_agent(spec: RunSpec) -> Any:
     probe = make_env(spec.env, spec.trainer.env_kwargs, spec.trainer.frame_stack)
     try:
         cls.check_spaces(probe.observation_space, probe.action_space)
+        # thread count first: initialisation results depend on it, not only speed
+        torch.set_num_threads(spec.trainer.torch_threads)
         torch.manual_seed(spec.trainer.seed)
         np.random.seed(spec.trainer.seed % 2**32)
         return cls(spec.agent, probe.observation_space, probe.action_space,

@@ -1,0 +1,219 @@
+"""The hand-derived PPO gradient step (algos/ppo_fast.py) against autograd: the same gradient
+on one minibatch, the same parameters, metrics and optimizer state after whole learn() calls,
+interchangeable checkpoints, and the cases left to autograd."""
+
+import io
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+from rlplaybook.algos.ppo import PPO, PPOConfig
+from rlplaybook.algos.ppo_fast import FastPPOUpdate, supports_fast_update
+
+N_ENVS, N_STEPS = 4, 24
+OBS = spaces.Box(-np.inf, np.inf, (5,), np.float32)
+ACTIONS = {"categorical": spaces.Discrete(3), "gaussian": spaces.Box(-1.0, 1.0, (2,), np.float32)}
+
+
+def make_agent(head="categorical", seed=0, obs_space=OBS, **settings) -> PPO:
+    """A PPO agent with a full rollout buffer of random data whose old log-probs are the
+    current policy's, perturbed so that ratios fall both inside and outside the clip range."""
+    settings = {"n_steps": N_STEPS, "batch_size": 32, "n_epochs": 3, "hidden_sizes": (16, 8),
+                "ent_coef": 0.05, "vf_coef": 0.7, **settings}
+    torch.manual_seed(seed)
+    agent = PPO(PPOConfig(**settings), obs_space, ACTIONS[head], N_ENVS, seed, total_steps=10_000)
+    agent.steps = 3_000  # mid-run: lr and clip schedules are not at their end points
+    rng = np.random.default_rng(seed)
+    for _ in range(N_STEPS):
+        obs = rng.normal(size=(N_ENVS, *obs_space.shape)).astype(np.float32)
+        result = agent.net.act(obs)
+        log_probs = result.log_probs + rng.normal(0.0, 0.3, N_ENVS).astype(np.float32)
+        agent.buffer.add(obs, result.actions, rng.normal(size=N_ENVS), rng.random(N_ENVS) < 0.1,
+                         np.zeros(N_ENVS, bool), rng.normal(size=N_ENVS), log_probs)
+    agent.buffer.compute_returns_and_advantages(rng.normal(size=N_ENVS), 0.99, 0.95)
+    return agent
+
+
+def fast_update_of(agent: PPO) -> FastPPOUpdate:
+    """The agent's own fast update (PPO's hook), or a new one."""
+    if getattr(agent, "fast_update", None) is None:
+        agent.fast_update = FastPPOUpdate(agent)
+    return agent.fast_update
+
+
+def autograd_learn(agent: PPO) -> dict[str, float]:
+    agent.fast_update = None  # PPO.learn's own autograd path
+    return PPO.learn(agent)
+
+
+def autograd_gradient(agent: PPO, mb, clip: float, ent_coef: float) -> torch.Tensor:
+    """The flat gradient of PPO.learn's loss by autograd."""
+    c = agent.config
+    dist, value = agent.net.dist_and_value(mb.obs, mb.masks)
+    log_ratio = dist.log_prob(mb.actions) - mb.old_log_probs
+    ratio = log_ratio.exp()
+    adv = mb.advantages
+    if c.normalize_advantages:
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    policy_loss = -torch.min(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv).mean()
+    value_loss = 0.5 * (value - mb.returns).pow(2).mean()
+    loss = policy_loss + c.vf_coef * value_loss - ent_coef * dist.entropy().mean()
+    grads = torch.autograd.grad(loss, list(agent.net.parameters()))
+    return torch.cat([g.reshape(-1) for g in grads])
+
+
+def params_of(agent: PPO) -> torch.Tensor:
+    return torch.cat([p.detach().reshape(-1) for p in agent.net.parameters()])
+
+
+@pytest.mark.parametrize("head", ["categorical", "gaussian"])
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+@pytest.mark.parametrize("normalize_advantages", [True, False])
+@pytest.mark.parametrize("shared", [False, True])
+def test_gradient_matches_autograd(head, activation, normalize_advantages, shared):
+    agent = make_agent(head, activation=activation, normalize_advantages=normalize_advantages,
+                       shared_network=shared)
+    fast = FastPPOUpdate(agent)
+    clip = 0.2
+    for mb in agent.buffer.minibatches(40, agent.rng):  # the last minibatch is smaller (16)
+        ratio = (agent.net.dist_and_value(mb.obs)[0].log_prob(mb.actions) - mb.old_log_probs).exp()
+        assert ((ratio - 1).abs() > clip).any() and ((ratio - 1).abs() < clip).any()
+        for ent_coef in (0.0, 0.05):
+            fast.gradient(fast.prepare(mb), clip, ent_coef)
+            expected = autograd_gradient(agent, mb, clip, ent_coef)
+            got = torch.cat([p.grad.reshape(-1) for p in agent.net.parameters()])  # views of flat.grad
+            torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("head", ["categorical", "gaussian"])
+@pytest.mark.parametrize("settings", [
+    {},
+    {"batch_size": N_ENVS * N_STEPS},  # one minibatch: the whole rollout (RL-Zoo CartPole)
+    {"activation": "relu", "hidden_sizes": (16, 8, 8), "batch_size": 40, "max_grad_norm": 0.0,
+     "normalize_advantages": False},
+    {"hidden_sizes": ()},  # linear policy and value
+    {"shared_network": True, "batch_size": 1024, "clip_schedule": "linear", "ent_coef_final": 0.0},
+    {"target_kl": 0.005, "n_epochs": 6},
+], ids=["default", "whole-rollout", "relu-deep-uneven-noclip", "linear", "shared-schedules",
+                         "target_kl"])
+def test_learn_matches_autograd(head, settings):
+    fast_agent, slow_agent = make_agent(head, **settings), make_agent(head, **settings)
+    fast = fast_update_of(fast_agent)
+    assert supports_fast_update(fast_agent) and fast.applies()
+    for _ in range(2):  # the second call starts from Adam state the first left
+        fast_metrics, slow_metrics = fast.learn(), autograd_learn(slow_agent)
+        assert fast_metrics.keys() == slow_metrics.keys()
+        for key, value in slow_metrics.items():
+            assert fast_metrics[key] == pytest.approx(value, rel=1e-4, abs=1e-6), key
+        torch.testing.assert_close(params_of(fast_agent), params_of(slow_agent), rtol=1e-5, atol=1e-6)
+    fast_state, slow_state = fast_agent.optimizer.state_dict(), slow_agent.optimizer.state_dict()
+    torch.testing.assert_close(fast_state, slow_state, rtol=1e-5, atol=1e-6)
+    if "target_kl" in settings:
+        assert fast_metrics["ppo/epochs"] < settings["n_epochs"]
+
+
+def roundtrip(state):
+    """Through torch.save / torch.load, as a checkpoint is."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    buffer.seek(0)
+    return torch.load(buffer, weights_only=False)
+
+
+@pytest.mark.parametrize("saved_by", ["fast", "autograd"])
+def test_checkpoints_are_interchangeable(saved_by):
+    """A checkpoint written by either path resumes identically on both."""
+    source = make_agent()
+    if saved_by == "fast":
+        fast_update_of(source).learn()
+    else:
+        autograd_learn(source)
+    state = roundtrip(source.state_dict())
+    resumed_fast, resumed_slow = make_agent(seed=1), make_agent(seed=1)  # different weights
+    fast = fast_update_of(resumed_fast)  # flattened before loading: the loads copy in place
+    resumed_fast.load_state_dict(state)
+    resumed_slow.load_state_dict(roundtrip(state))
+    for agent in (resumed_fast, resumed_slow):  # the same rollout as the source's
+        agent.buffer = source.buffer
+    fast.learn()
+    autograd_learn(resumed_slow)
+    torch.testing.assert_close(params_of(resumed_fast), params_of(resumed_slow), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(resumed_fast.optimizer.state_dict(), resumed_slow.optimizer.state_dict(),
+                               rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("order", ["fast-autograd-fast", "autograd-then-fast"])
+def test_paths_alternate_on_one_agent(order):
+    """Autograd steps (a masked rollout's) between fast ones, or before the fast update is
+    built, continue the same Adam state."""
+    mixed, reference = make_agent(), make_agent()
+    if order == "fast-autograd-fast":
+        fast = fast_update_of(mixed)
+        fast.learn()
+        autograd_learn(mixed)
+    else:
+        autograd_learn(mixed)
+        autograd_learn(mixed)
+        fast = FastPPOUpdate(mixed)
+    fast.learn()
+    for _ in range(3):
+        autograd_learn(reference)
+    torch.testing.assert_close(params_of(mixed), params_of(reference), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(mixed.optimizer.state_dict(), reference.optimizer.state_dict(),
+                               rtol=1e-5, atol=1e-6)
+
+
+def test_storage_moved_is_reflattened():
+    fast_agent, slow_agent = make_agent(), make_agent()
+    fast = fast_update_of(fast_agent)
+    fast.learn()
+    autograd_learn(slow_agent)
+    for p in fast_agent.net.parameters():  # e.g. `.to()` or `param.data = ...`
+        p.data = p.data.clone()
+    assert fast.applies()
+    fast.learn()
+    autograd_learn(slow_agent)
+    torch.testing.assert_close(params_of(fast_agent), params_of(slow_agent), rtol=1e-5, atol=1e-6)
+
+
+def test_masked_rollout_or_float64_falls_back_to_autograd():
+    agent = make_agent()
+    fast = fast_update_of(agent)
+    assert fast.applies()
+    agent.buffer.action_masks[3, 1, 2] = False
+    assert not fast.applies()
+    agent.buffer.action_masks[:] = True
+    agent.net.double()
+    assert not fast.applies()
+
+
+@pytest.mark.parametrize("head,obs_space,settings", [
+    ("categorical", OBS, {"recurrent": True}),
+    ("categorical", OBS, {"activation": "elu"}),
+    ("categorical", OBS, {"clip_value": 0.2}),
+    ("gaussian", OBS, {"squash": True}),
+    ("categorical", spaces.Discrete(7), {}),  # one-hot featurizer before the trunk
+], ids=["recurrent", "elu", "clip_value", "squash", "discrete-obs"])
+def test_unsupported_configurations_use_autograd(head, obs_space, settings):
+    settings = {"hidden_sizes": (8,), **settings}
+    torch.manual_seed(0)
+    agent = PPO(PPOConfig(**settings), obs_space, ACTIONS[head], 2, 0)
+    assert not supports_fast_update(agent)
+    assert getattr(agent, "fast_update", None) is None
+
+
+@pytest.mark.slow
+def test_ppo_with_the_fast_update_solves_cartpole(tmp_path, monkeypatch):
+    from rlplaybook.experiment import run
+
+    calls = []
+    learn = FastPPOUpdate.learn
+    monkeypatch.setattr(FastPPOUpdate, "learn", lambda self: calls.append(1) or learn(self))
+    spec = run.resolve("ppo", "CartPole-v1", sets={"stop_at_return": 475, "eval_every": 10_000,
+                                                    "tensorboard": False},
+                       flags={"total_steps": 100_000, "seed": 0})
+    summary, _ = run.train(spec, str(tmp_path / "run"), console=False)
+    assert calls  # the fast path did the learning
+    assert summary["eval/return_mean"] >= 475, summary
