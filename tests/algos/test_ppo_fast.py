@@ -58,7 +58,7 @@ def autograd_gradient(agent: PPO, mb, clip: float, ent_coef: float) -> torch.Ten
     if c.normalize_advantages:
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
     policy_loss = -torch.min(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv).mean()
-    value_loss = 0.5 * (value - mb.returns).pow(2).mean()
+    value_loss = (value - mb.returns).pow(2).mean()
     loss = policy_loss + c.vf_coef * value_loss - ent_coef * dist.entropy().mean()
     grads = torch.autograd.grad(loss, list(agent.net.parameters()))
     return torch.cat([g.reshape(-1) for g in grads])

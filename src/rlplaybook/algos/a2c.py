@@ -45,7 +45,7 @@ class A2C(OnPolicyAgent):
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         # policy gradient with advantage, seed §Actor-Critic
         policy_loss = -(dist.log_prob(batch.actions) * adv).mean()
-        value_loss = 0.5 * (value - batch.returns).pow(2).mean()
+        value_loss = (value - batch.returns).pow(2).mean()
         entropy = dist.entropy().mean()
         loss = policy_loss + c.vf_coef * value_loss - ent_coef * entropy
         grad_norm = self.gradient_step(loss)

@@ -68,11 +68,10 @@ class PPO(OnPolicyAgent):
                 # clipped surrogate objective, seed §PPO
                 policy_loss = -torch.min(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv).mean()
                 if c.clip_value is None:
-                    value_loss = 0.5 * (value - mb.returns).pow(2).mean()
+                    value_loss = (value - mb.returns).pow(2).mean()
                 else:  # pessimistic max of clipped and unclipped errors
                     clipped = mb.old_values + (value - mb.old_values).clamp(-c.clip_value, c.clip_value)
-                    value_loss = 0.5 * torch.max((value - mb.returns).pow(2),
-                                                 (clipped - mb.returns).pow(2)).mean()
+                    value_loss = torch.max((value - mb.returns).pow(2), (clipped - mb.returns).pow(2)).mean()
                 entropy = dist.entropy().mean()
                 loss = policy_loss + c.vf_coef * value_loss - ent_coef * entropy
                 grad_norms.append(self.gradient_step(loss))

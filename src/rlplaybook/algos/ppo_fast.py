@@ -4,7 +4,7 @@ PPO on small MLPs spends nearly all its time in gradient steps, and there autogr
 bookkeeping and the optimizer's per-parameter ops cost about as much as the arithmetic. This
 module computes the same loss as `PPO.learn`,
 
-    loss = -mean(min(r A, clip(r, 1 - eps, 1 + eps) A)) + c_v 0.5 mean((V - R)^2) - c_e mean(H),
+    loss = -mean(min(r A, clip(r, 1 - eps, 1 + eps) A)) + c_v mean((V - R)^2) - c_e mean(H),
 
 and its gradient in closed form, writes the gradient straight into one flat buffer
 (off_policy.FlatParameters, laid out so that the actor's and the critic's weights of each trunk
@@ -285,7 +285,7 @@ class FastPPOUpdate:
             entropy_record = (0.5 + LOG_SQRT_2PI + self.log_std).sum()
 
         value_error = value - mb.returns
-        d_value = value_error * (self.agent.config.vf_coef / n)  # d/dV of c_v 0.5 mean((V - R)^2)
+        d_value = value_error * (2.0 * self.agent.config.vf_coef / n)  # d/dV of c_v mean((V - R)^2)
         d_features = torch.empty_like(trunk[-1])
         head_backward(self.policy_head, actor_features, d_out, d_features[0], accumulate=False)
         head_backward(self.value_head, critic_features, d_value, d_features[-1], accumulate=self.shared)
@@ -375,7 +375,7 @@ class FastPPOUpdate:
             entropy = float(torch.stack([r.entropy for r in records]).mean())
         return {
             "ppo/policy_loss": -mean_of_means(surrogate, sizes),
-            "ppo/value_loss": 0.5 * mean_of_means(torch.cat([r.value_error for r in records]) ** 2, sizes),
+            "ppo/value_loss": mean_of_means(torch.cat([r.value_error for r in records]) ** 2, sizes),
             "ppo/entropy": entropy,
             "ppo/approx_kl": approx_kl(log_ratio),
             "ppo/kl_mean": float(-log_ratio.mean()),  # k1 estimator of KL(old || new)

@@ -95,7 +95,7 @@ class REINFORCE(OnPolicyAgent):
         if c.normalize_advantages and adv.numel() > 1:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         policy_loss = -(dist.log_prob(actions) * adv).mean()
-        value_loss = 0.5 * (value - returns).pow(2).mean() if c.baseline else torch.zeros(())
+        value_loss = (value - returns).pow(2).mean() if c.baseline else torch.zeros(())
         entropy = dist.entropy().mean()
         loss = policy_loss + c.vf_coef * value_loss - ent_coef * entropy
         grad_norm = self.gradient_step(loss)
