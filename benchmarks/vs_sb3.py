@@ -4,7 +4,9 @@ Both use RL-Baselines3-Zoo's CartPole-v1 PPO settings (8 envs, n_steps 32, batch
 20 epochs, gamma 0.98, GAE lambda 0.8, lr 1e-3 and clip 0.2 both decayed linearly, no
 entropy bonus), one torch thread, and the same evaluation protocol: 10 greedy episodes
 every 5,000 env steps. The clock counts training only (evaluation time is subtracted for
-both), and stops at the first evaluation whose mean reaches 475.
+both), and stops at the first evaluation whose mean reaches 475. Both policies are evaluated
+by the same function (rlplaybook's `evaluate`, fixed evaluation seeds), so neither gets
+luckier start states.
 
 Also measures collection-only throughput: our Trainer loop with PPO acting and filling
 its rollout buffer (no gradient steps) against the raw gymnasium vector env stepping
@@ -62,9 +64,15 @@ def time_to_threshold_sb3(seed: int, budget: int) -> dict:
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.evaluation import evaluate_policy
 
-    eval_env = make_vec_env("CartPole-v1", n_envs=8, seed=seed + 1_000_000)
+    from rlplaybook.experiment.evaluation import eval_seed, evaluate
+
+    class Greedy:  # SB3's policy behind our evaluation: same envs, seeds and episodes for both
+        def __init__(self, model):
+            self.model = model
+
+        def act(self, obs, deterministic=True):
+            return self.model.predict(obs, deterministic=True)[0]
 
     class TimedEval(BaseCallback):
         def __init__(self):
@@ -79,7 +87,8 @@ def time_to_threshold_sb3(seed: int, budget: int) -> dict:
                 return True
             self.next += EVAL_EVERY
             t0 = time.perf_counter()
-            mean, _ = evaluate_policy(self.model, eval_env, n_eval_episodes=EVAL_EPISODES, deterministic=True)
+            result = evaluate(Greedy(self.model), "CartPole-v1", EVAL_EPISODES, eval_seed(seed))
+            mean = result["eval/return_mean"]
             self.eval_time += time.perf_counter() - t0
             if mean >= THRESHOLD:
                 self.hit = (self.num_timesteps, time.perf_counter() - self.start - self.eval_time)

@@ -46,10 +46,11 @@ def test_noisy_linear_is_factorised_gaussian_noise_on_the_weights():
 def test_noise_changes_only_when_redrawn_and_never_in_evaluation():
     agent = dqn_agent(noisy=True, learning_starts=0)
     obs = np.random.default_rng(0).normal(size=(16, 4)).astype(np.float32)
+    assert agent.numpy_q is None  # NoisyNets act through torch
     noisy_a = agent.q_values(obs, noise=True)
-    assert torch.equal(noisy_a, agent.q_values(obs, noise=True))
+    np.testing.assert_array_equal(noisy_a, agent.q_values(obs, noise=True))
     agent.q_net.reset_noise()
-    assert not torch.equal(noisy_a, agent.q_values(obs, noise=True))
+    assert not np.array_equal(noisy_a, agent.q_values(obs, noise=True))
     greedy = agent.act(obs, deterministic=True)
     agent.q_net.reset_noise()
     np.testing.assert_array_equal(greedy, agent.act(obs, deterministic=True))
@@ -71,6 +72,19 @@ def test_bootstrapped_heads_are_independent_rows_of_one_layer():
     q[:, 1].sum().backward()  # only head 1's rows get a gradient
     grad = net.advantage.weight.grad.view(4, 2, -1).abs().sum(dim=(1, 2))
     assert grad[1] > 0 and torch.all(grad[[0, 2, 3]] == 0)
+
+
+@pytest.mark.parametrize("sets", [{}, {"dueling": True, "bootstrap_heads": 3}, {"activation": "tanh"}])
+def test_numpy_acting_path_matches_the_torch_network_and_follows_its_updates(sets):
+    agent = dqn_agent(**sets)
+    assert agent.numpy_q is not None
+    obs = np.random.default_rng(0).normal(size=(9, 4)).astype(np.float32)
+    with torch.no_grad():
+        np.testing.assert_allclose(agent.q_values(obs, noise=False), agent.q_net(torch.from_numpy(obs)),
+                                   rtol=1e-5, atol=1e-6)
+        agent.optimizer.flat.data.add_(0.5)  # an in-place parameter change, like an Adam step
+        np.testing.assert_allclose(agent.q_values(obs, noise=False), agent.q_net(torch.from_numpy(obs)),
+                                   rtol=1e-5, atol=1e-6)
 
 
 def test_image_observations_get_a_cnn_body():
@@ -173,4 +187,6 @@ def test_dqn_solves_cartpole(tmp_path):
                        flags={"seed": 0, "total_steps": 50_000})
     start = time.perf_counter()
     summary, _ = run.train(spec, str(tmp_path / "run"), console=False)
-    assert summary["eval/return_mean"] >= 475, (summary, time.perf_counter() - start)
+    wall = time.perf_counter() - start
+    print(f"dqn CartPole-v1: {summary['eval/return_mean']:.1f} at {summary['time/steps']} steps, {wall:.0f}s")
+    assert summary["eval/return_mean"] >= 475, (summary, wall)

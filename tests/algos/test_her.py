@@ -3,6 +3,7 @@ reward, and (slow) that DQN + HER solves 15 bits where DQN alone does not."""
 
 from __future__ import annotations
 
+import json
 import time
 
 import gymnasium as gym
@@ -150,13 +151,70 @@ def test_bound_env_reward_is_used_for_relabelling():
     np.testing.assert_array_equal(agent.buffer.compute_reward(achieved, desired, {}), [0.0, -1.0])
 
 
+class PointGoalEnv(gym.Env):
+    """A point on a line moved by a continuous action; sparse reward within 0.1 of the goal."""
+
+    def __init__(self):
+        box = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.observation_space = spaces.Dict({"observation": box, "achieved_goal": box, "desired_goal": box})
+        self.action_space = spaces.Box(-0.2, 0.2, (1,), np.float32)
+        self.pos = self.goal = np.zeros(1, np.float32)
+        self.t = 0
+
+    def _obs(self):
+        return {"observation": self.pos.copy(), "achieved_goal": self.pos.copy(),
+                "desired_goal": self.goal.copy()}
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None):
+        return -(np.abs(np.asarray(achieved_goal) - desired_goal)[..., 0] > 0.1).astype(np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.pos = self.np_random.uniform(-1, 1, 1).astype(np.float32)
+        self.goal = self.np_random.uniform(-1, 1, 1).astype(np.float32)
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.pos = np.clip(self.pos + np.asarray(action, np.float32), -1, 1).astype(np.float32)
+        self.t += 1
+        reward = float(self.compute_reward(self.pos, self.goal))
+        success = reward == 0.0
+        return self._obs(), reward, success, self.t >= 20 and not success, {"is_success": success}
+
+
+POINT_GOAL = "rlplaybook-test/PointGoal-v0"
+if POINT_GOAL not in gym.registry:
+    gym.register(POINT_GOAL, entry_point=PointGoalEnv)
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_actor_critics_train_with_hindsight_relabelling(algo, tmp_path):
+    sets = {"her": True, "hidden_sizes": (32, 32), "learning_starts": 200, "batch_size": 64,
+            "log_every": 500, "tensorboard": False, "progress": "off", "her_distance_threshold": 0.1}
+    spec = run.resolve(algo, POINT_GOAL, sets=sets, flags={"seed": 0, "total_steps": 1_500})
+    summary, run_dir = run.train(spec, str(tmp_path / "run"), console=False)
+    rows = [json.loads(line) for line in open(f"{run_dir}/metrics.jsonl")]
+    assert any(f"{algo}/critic1_loss" in r for r in rows)
+    assert "eval/success_rate" in summary
+
+
+def test_her_on_an_env_without_goals_names_the_space():
+    spec = run.resolve("dqn", "CartPole-v1", sets={"her": True})
+    with pytest.raises(EnvError, match="desired_goal.*Box"):
+        run.build_agent(spec)
+
+
 # ---- learning -----------------------------------------------------------------------------
 def train_bitflip(tmp_path, her: bool, name: str):
     spec = run.resolve("dqn", "rlplaybook/BitFlip-v0", sets={"tensorboard": False, "her": her},
                        flags={"seed": 0})
     start = time.perf_counter()
     summary, _ = run.train(spec, str(tmp_path / name), console=False)
-    return summary, time.perf_counter() - start, spec.trainer.total_steps
+    wall = time.perf_counter() - start
+    print(f"dqn BitFlip-v0 her={her}: success {summary['eval/success_rate']:.2f} after "
+          f"{summary['time/steps']} steps, {wall:.0f} s")
+    return summary, wall, spec.trainer.total_steps
 
 
 @pytest.mark.slow

@@ -11,6 +11,7 @@ import pytest
 import torch
 from gymnasium import spaces
 
+from rlplaybook.algos.off_policy import FlatParameters, make_adam, polyak_update
 from rlplaybook.algos.registry import get_algorithm
 from rlplaybook.core.errors import ConfigError, EnvError
 from rlplaybook.experiment import run
@@ -22,8 +23,8 @@ SMALL = {"hidden_sizes": (32, 32), "learning_starts": 200, "batch_size": 32, "lo
 CASES = {
     "dqn": ("CartPole-v1", {"train_freq": 1, "gradient_steps": 1, "target_update_interval": 50}),
     "dqn-all-variants": ("CartPole-v1", {
-        "train_freq": 1, "gradient_steps": 1, "double_q": True, "dueling": True, "prioritized": True, "noisy": True,
-        "bootstrap_heads": 3, "n_step": 3, "exploration": "boltzmann", "tau": 0.1,
+        "train_freq": 1, "gradient_steps": 1, "double_q": True, "dueling": True, "prioritized": True,
+        "noisy": True, "bootstrap_heads": 3, "n_step": 3, "exploration": "boltzmann", "tau": 0.1,
         "target_update_interval": 1}),
     "sac": ("Pendulum-v1", {}),
     "td3": ("Pendulum-v1", {}),
@@ -147,3 +148,35 @@ def test_bad_config_values_are_config_errors(algo, sets, message):
     env = "CartPole-v1" if algo == "dqn" else "Pendulum-v1"
     with pytest.raises(ConfigError, match=message):
         run.resolve(algo, env, sets=sets)
+
+
+def test_flat_adam_matches_torch_adam_and_clips_like_torch():
+    torch.manual_seed(0)
+    ours = torch.nn.Sequential(torch.nn.Linear(3, 8), torch.nn.Tanh(), torch.nn.Linear(8, 1))
+    reference = torch.nn.Sequential(torch.nn.Linear(3, 8), torch.nn.Tanh(), torch.nn.Linear(8, 1))
+    reference.load_state_dict(ours.state_dict())
+    flat_adam = make_adam(ours, lr=1e-2)
+    torch_adam = torch.optim.Adam(reference.parameters(), lr=1e-2)
+    x, y = torch.randn(32, 3), torch.randn(32, 1)
+    for _ in range(30):
+        flat_adam.zero_grad()
+        (100 * (ours(x) - y) ** 2).mean().backward()  # large grads, so clipping bites
+        flat_adam.clip_grad_norm(1.0)
+        flat_adam.step()
+        torch_adam.zero_grad()
+        (100 * (reference(x) - y) ** 2).mean().backward()
+        torch.nn.utils.clip_grad_norm_(reference.parameters(), 1.0)
+        torch_adam.step()
+    for a, b in zip(ours.parameters(), reference.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_polyak_update_is_one_lerp_over_all_parameters():
+    online, target = torch.nn.Linear(4, 3), torch.nn.Linear(4, 3)
+    flat_online, flat_target = FlatParameters(online), FlatParameters(target)
+    before = [p.detach().clone() for p in target.parameters()]
+    polyak_update(flat_online, flat_target, 0.1)
+    for new, old, src in zip(target.parameters(), before, online.parameters()):
+        torch.testing.assert_close(new, 0.9 * old + 0.1 * src)
+    polyak_update(flat_online, flat_target, 1.0)
+    assert all(torch.equal(a, b) for a, b in zip(target.parameters(), online.parameters()))

@@ -66,7 +66,7 @@ def test_target_entropy_defaults_to_minus_action_dim_and_alpha_learns_towards_it
     assert agent.target_entropy == -2.0
     fill(agent)
     alphas = []
-    for step in range(200):
+    for _ in range(200):
         agent.gradient_steps += 1
         stats = agent.learn(agent.buffer.sample(64), record=True)
         alphas.append(float(stats["sac/alpha"]))
@@ -117,5 +117,7 @@ def test_sac_solves_pendulum_within_20k_steps(tmp_path):
                        flags={"seed": 0, "total_steps": 20_000})
     start = time.perf_counter()
     summary, _ = run.train(spec, str(tmp_path / "run"), console=False)
-    assert summary["eval/return_mean"] >= -200, (summary, time.perf_counter() - start)
+    wall = time.perf_counter() - start
+    print(f"sac Pendulum-v1: {summary['eval/return_mean']:.1f} at {summary['time/steps']} steps, {wall:.0f}s")
+    assert summary["eval/return_mean"] >= -200, (summary, wall)
     assert summary["time/steps"] <= 20_000

@@ -90,4 +90,6 @@ def test_td3_solves_pendulum(tmp_path):
                        flags={"seed": 0, "total_steps": 20_000})
     start = time.perf_counter()
     summary, _ = run.train(spec, str(tmp_path / "run"), console=False)
-    assert summary["eval/return_mean"] >= -250, (summary, time.perf_counter() - start)
+    wall = time.perf_counter() - start
+    print(f"td3 Pendulum-v1: {summary['eval/return_mean']:.1f} at {summary['time/steps']} steps, {wall:.0f}s")
+    assert summary["eval/return_mean"] >= -250, (summary, wall)

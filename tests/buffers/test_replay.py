@@ -103,7 +103,7 @@ def test_n_step_targets_match_a_naive_loop(n_envs, steps, capacity, n_step, gamm
     fill(buffer, steps, n_envs, rewards, terminated, truncated)
     slots = np.arange(buffer.size)
     data = buffer.gather(slots)
-    for k, slot in enumerate(slots):
+    for k in range(len(slots)):
         start, env = int(data["obs"][k, 0]), int(data["obs"][k, 1])
         want_g, want_discount, last = naive_n_step(rewards, terminated, truncated, env, start, steps,
                                                    n_step, gamma)

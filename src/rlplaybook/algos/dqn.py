@@ -35,7 +35,7 @@ from rlplaybook.core.config import param
 from rlplaybook.core.errors import EnvError
 from rlplaybook.core.schedules import anneal
 from rlplaybook.nets.encoders import make_encoder
-from rlplaybook.nets.q_networks import QNetwork
+from rlplaybook.nets.q_networks import NumpyQ, QNetwork
 
 
 @dataclass
@@ -106,6 +106,8 @@ class DQN(OffPolicyAgent):
         self.target_params = FlatParameters(self.target_net)
         # Bootstrapped DQN: the head that acts in each env's current episode
         self.active_head = self.rng.integers(0, self.n_heads, size=n_envs)
+        # numpy mirror for acting (views of the parameters, built after FlatParameters moved them)
+        self.numpy_q = NumpyQ(self.q_net) if NumpyQ.supports(self.q_net, obs_space) else None
 
     # ---- acting ---------------------------------------------------------------------
     def exploration_value(self) -> float:
@@ -116,24 +118,25 @@ class DQN(OffPolicyAgent):
             return anneal("linear", c.temperature_start, c.temperature_end, progress)
         return anneal("linear", c.epsilon_start, c.epsilon_end, progress)
 
-    @torch.no_grad()
-    def q_values(self, obs, noise: bool) -> torch.Tensor:
-        """[B, K, A]; noise=False evaluates the NoisyNet's mean weights."""
+    def q_values(self, obs, noise: bool) -> np.ndarray:
+        """Q [B, K, A] as numpy; noise=False evaluates the NoisyNet's mean weights."""
+        if self.numpy_q is not None:  # the acting fast path (no NoisyNet)
+            return self.numpy_q(obs)
         self.q_net.set_noise(noise)
         try:
-            return self.q_net(self.to_tensor(obs))
+            with torch.no_grad():
+                return self.q_net(self.to_tensor(obs)).numpy()
         finally:
             self.q_net.set_noise(True)
 
     def policy(self, obs, deterministic: bool) -> np.ndarray:
         c = self.config
         if deterministic:  # greedy on the heads' mean Q (the ensemble's vote), mean weights
-            q = self.q_values(obs, noise=False).mean(1).numpy()
-            return q.argmax(1) + self.action_start
+            return self.q_values(obs, noise=False).mean(1).argmax(1) + self.action_start
         if c.noisy:
             self.q_net.reset_noise()  # fresh weight noise for every acting step
         q_all = self.q_values(obs, noise=True)
-        q = q_all[torch.arange(q_all.shape[0]), torch.as_tensor(self.active_head)].numpy()
+        q = q_all[:, 0] if self.n_heads == 1 else q_all[np.arange(len(q_all)), self.active_head]
         if c.exploration == "boltzmann":  # pi(a|s) ∝ exp(Q(s,a) / tau), seed §Exploration
             gumbel = -np.log(-np.log(self.rng.random(q.shape)))
             actions = (q / self.exploration_value() + gumbel).argmax(1)
@@ -141,12 +144,13 @@ class DQN(OffPolicyAgent):
             actions = q.argmax(1)
             if c.exploration == "epsilon_greedy":  # random action with probability epsilon
                 explore = self.rng.random(len(actions)) < self.exploration_value()
-                actions = np.where(explore, self.rng.integers(0, self.n_actions, len(actions)), actions)
+                if explore.any():
+                    actions[explore] = self.rng.integers(0, self.n_actions, int(explore.sum()))
         return actions + self.action_start
 
     def predict_values(self, obs) -> np.ndarray:
         """V(s) = max_a Q(s, a) (mean over heads, mean weights)."""
-        return self.q_values(obs, noise=False).mean(1).max(1).values.numpy()
+        return self.q_values(obs, noise=False).mean(1).max(1)
 
     # ---- experience -----------------------------------------------------------------
     def stored_action(self, action: np.ndarray) -> np.ndarray:

@@ -27,6 +27,7 @@ from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError, EnvError
 from rlplaybook.core.schedules import anneal
 from rlplaybook.nets.policy import ObsConverter
+from rlplaybook.nets.q_networks import ObsFlattener
 
 
 @dataclass
@@ -188,8 +189,6 @@ def check_continuous(algo: str, obs_space: spaces.Space, action_space: spaces.Sp
         raise EnvError(f"{algo} needs a 1-D Box action space, got {action_space}")
     if not (np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all()):
         raise EnvError(f"{algo} needs finite Box action bounds, got {action_space}")
-    from rlplaybook.nets.q_networks import ObsFlattener
-
     try:
         ObsFlattener(obs_space)
     except (EnvError, ValueError):

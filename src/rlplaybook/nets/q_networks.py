@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from gymnasium import spaces
@@ -112,6 +113,46 @@ class QNetwork(nn.Module):
     def set_noise(self, enabled: bool) -> None:
         for layer in self.noisy_layers:
             layer.noise_enabled = enabled
+
+
+class NumpyQ:
+    """numpy forward pass of a QNetwork, for acting on a few observations per step.
+
+    At batch sizes of one to a few, torch's per-op dispatch costs ~10 us per layer while the
+    arithmetic costs well under one; numpy does the same pass several times faster. The
+    arrays are *views* of the torch parameters, so optimizer steps and load_state_dict (both
+    in place) are seen at once. `NumpyQ.supports(net)` says whether the network qualifies:
+    a flat float Box observation, a plain MLP body (relu or tanh, no LayerNorm), no noise.
+    """
+
+    ACTIVATIONS = ("relu", "tanh")
+
+    def __init__(self, net: QNetwork) -> None:
+        self.net = net
+        self.hidden = [(lin.weight.detach().numpy().T, lin.bias.detach().numpy())
+                       for lin, _norm, _act in net.encoder.trunk.plan]
+        self.relu = net.encoder.trunk.activation == "relu"
+        self.advantage = (net.advantage.weight.detach().numpy().T, net.advantage.bias.detach().numpy())
+        self.value = None if net.value is None else (
+            net.value.weight.detach().numpy().T, net.value.bias.detach().numpy())
+
+    @classmethod
+    def supports(cls, net: QNetwork, obs_space: spaces.Space) -> bool:
+        trunk = net.encoder.trunk
+        return (is_flat_float_box(obs_space) and net.encoder.features is None
+                and isinstance(trunk, MLP) and not trunk.layer_norm
+                and trunk.activation in cls.ACTIVATIONS and not net.noisy_layers)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float32)
+        for weight, bias in self.hidden:
+            x = x @ weight + bias
+            x = np.maximum(x, 0.0, out=x) if self.relu else np.tanh(x, out=x)
+        out = (x @ self.advantage[0] + self.advantage[1]).reshape(len(x), self.net.n_heads, -1)
+        if self.value is None:
+            return out
+        value = (x @ self.value[0] + self.value[1])[..., None]
+        return value + out - out.mean(axis=-1, keepdims=True)  # dueling aggregation
 
 
 # ---- actor-critic ------------------------------------------------------------------------

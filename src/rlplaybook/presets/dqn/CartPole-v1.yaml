@@ -1,5 +1,7 @@
-# RL-Zoo's DQN CartPole-v1 settings (rl-baselines3-zoo hyperparams/dqn.yml), in our names.
-# SB3 updates the target every 10 env steps, i.e. once after each round of 128 gradient steps.
+# RL-Zoo's DQN CartPole-v1 settings (rl-baselines3-zoo hyperparams/dqn.yml) in our names,
+# with a 64x64 network instead of 256x256: as sample-efficient here and ~3x cheaper per
+# gradient step on a CPU (docs/off_policy.md). SB3 copies the target every 10 env steps,
+# i.e. once after each round of 128 gradient steps: target_update_interval 128.
 total_steps: 50000
 lr: 2.3e-3
 batch_size: 64
@@ -12,5 +14,5 @@ gradient_steps: 128
 exploration_fraction: 0.16
 epsilon_start: 1.0
 epsilon_end: 0.04
-hidden_sizes: [256, 256]
+hidden_sizes: [64, 64]
 eval_every: 5000

@@ -1,9 +1,10 @@
-# DQN + HER on 15 bits (Andrychowicz et al. 2017, §4.1 bit flipping).
+# DQN + HER on 15 bits (Andrychowicz et al. 2017, §4.1 bit flipping). With her=false the same
+# 15k steps solve no evaluation episode (tests/algos/test_her.py).
 env_kwargs: {n_bits: 15}
 her: true
 her_strategy: future
 her_k: 4
-total_steps: 10000
+total_steps: 15000
 learning_starts: 1000
 buffer_size: 100000
 batch_size: 64
