@@ -143,10 +143,9 @@ def test_bitflip_is_registered_and_takes_n_bits():
 def test_bound_env_reward_is_used_for_relabelling():
     spec = run.resolve("dqn", "rlplaybook/BitFlip-v0",
                        sets={"her": True, "her_reward": "env", "env_kwargs": {"n_bits": 4}})
-    agent = run.build_agent(spec)
+    agent = run.build_agent(spec)  # binds the env's compute_reward
     achieved, desired = np.zeros((2, 4), np.int8), np.array([[0, 0, 0, 0], [1, 0, 0, 0]], np.int8)
-    with pytest.raises(ConfigError, match="bind_env"):
-        agent.buffer.compute_reward(achieved, desired, {})
+    np.testing.assert_array_equal(agent.buffer.compute_reward(achieved, desired, {}), [0.0, -1.0])
     agent.bind_env(BitFlipEnv(n_bits=4))
     np.testing.assert_array_equal(agent.buffer.compute_reward(achieved, desired, {}), [0.0, -1.0])
 

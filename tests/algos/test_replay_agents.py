@@ -11,11 +11,11 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from rlplaybook.algos.off_policy import FlatParameters, make_adam, polyak_update
 from rlplaybook.algos.registry import get_algorithm
 from rlplaybook.core.errors import ConfigError, EnvError
 from rlplaybook.experiment import run
 from rlplaybook.experiment.callbacks import Callback
+from rlplaybook.nets.flat import FlatParameters, make_adam, polyak_update
 
 WALL_CLOCK = {"time/wall_clock", "time/fps"}
 SMALL = {"hidden_sizes": (32, 32), "learning_starts": 200, "batch_size": 32, "log_every": 200,

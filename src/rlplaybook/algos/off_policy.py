@@ -8,7 +8,6 @@ one replay batch). The loop itself is the Trainer's.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -17,7 +16,6 @@ from typing import Any, Literal
 import numpy as np
 import torch
 from gymnasium import spaces
-from torch import nn
 
 from rlplaybook.buffers.her import HerReplayBuffer, check_goal_space, sparse_goal_reward
 from rlplaybook.buffers.prioritized import PrioritizedReplayBuffer
@@ -26,6 +24,7 @@ from rlplaybook.core.agent import Transition
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError, EnvError
 from rlplaybook.core.schedules import anneal
+from rlplaybook.nets.flat import FlatAdam, FlatParameters, make_adam, polyak_update  # noqa: F401
 from rlplaybook.nets.policy import ObsConverter
 from rlplaybook.nets.q_networks import ObsFlattener
 
@@ -75,95 +74,6 @@ def batch_len(obs) -> int:
 
 def index_obs(obs, index):
     return {k: v[index] for k, v in obs.items()} if isinstance(obs, dict) else obs[index]
-
-
-class FlatParameters:
-    """Every parameter of `modules` re-pointed into one flat tensor, and every grad into one
-    flat grad, so the optimizer step, gradient zeroing and clipping, and Polyak averaging
-    are each one or two tensor ops instead of one per parameter (per-op dispatch, not
-    arithmetic, dominates small-network updates on CPU).
-
-    Autograd accumulates into the existing grad views in place, and load_state_dict copies
-    into the parameter views, so both keep working; replacing a parameter's storage
-    (`.to()`, `.double()`) would silently detach it, so modules are not moved afterwards.
-    """
-
-    def __init__(self, *modules: nn.Module) -> None:
-        self.params = [p for m in modules for p in m.parameters()]
-        total = sum(p.numel() for p in self.params)
-        self.data = torch.empty(total)
-        self.grad = torch.zeros(total)
-        offset = 0
-        for p in self.params:
-            n = p.numel()
-            self.data[offset:offset + n].copy_(p.data.reshape(-1))
-            p.data = self.data[offset:offset + n].view_as(p)
-            p.grad = self.grad[offset:offset + n].view_as(p)
-            offset += n
-
-
-class FlatAdam:
-    """Adam (Kingma & Ba 2015) on a `FlatParameters`: one fused kernel per step.
-
-    torch.optim.Adam costs ~0.2 ms of Python per step whatever the network size (measured,
-    docs/off_policy.md "Speed"); this calls the same fused CPU kernel directly, with the
-    textbook formula as the fallback, and checkpoints as plain tensors.
-    """
-
-    def __init__(self, flat: FlatParameters, lr: float, betas: tuple[float, float] = (0.9, 0.999),
-                 eps: float = 1e-8) -> None:
-        self.flat, self.lr, self.betas, self.eps = flat, float(lr), betas, float(eps)
-        self.exp_avg = torch.zeros_like(flat.data)
-        self.exp_avg_sq = torch.zeros_like(flat.data)
-        self.step_count = torch.zeros(())
-
-    def zero_grad(self) -> None:
-        self.flat.grad.zero_()
-
-    def clip_grad_norm(self, max_norm: float) -> None:
-        norm = torch.linalg.vector_norm(self.flat.grad)
-        self.flat.grad.mul_(torch.clamp(max_norm / (norm + 1e-6), max=1.0))
-
-    @torch.no_grad()
-    def step(self) -> None:
-        beta1, beta2 = self.betas
-        self.step_count += 1
-        if FUSED_ADAM is not None:
-            FUSED_ADAM([self.flat.data], [self.flat.grad], [self.exp_avg], [self.exp_avg_sq], [],
-                       [self.step_count], amsgrad=False, lr=self.lr, beta1=beta1, beta2=beta2,
-                       weight_decay=0.0, eps=self.eps, maximize=False)
-            return
-        t = float(self.step_count)
-        self.exp_avg.lerp_(self.flat.grad, 1.0 - beta1)
-        self.exp_avg_sq.mul_(beta2).addcmul_(self.flat.grad, self.flat.grad, value=1.0 - beta2)
-        denom = (self.exp_avg_sq.sqrt() / math.sqrt(1.0 - beta2 ** t)).add_(self.eps)
-        self.flat.data.addcdiv_(self.exp_avg, denom, value=-self.lr / (1.0 - beta1 ** t))
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"exp_avg": self.exp_avg.clone(), "exp_avg_sq": self.exp_avg_sq.clone(),
-                "step": self.step_count.clone(), "lr": self.lr}
-
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        self.exp_avg.copy_(state["exp_avg"])
-        self.exp_avg_sq.copy_(state["exp_avg_sq"])
-        self.step_count.copy_(state["step"])
-        self.lr = float(state["lr"])
-
-
-FUSED_ADAM = getattr(torch, "_fused_adam_", None)
-
-
-def make_adam(*modules: nn.Module, lr: float) -> FlatAdam:
-    return FlatAdam(FlatParameters(*modules), lr)
-
-
-@torch.no_grad()
-def polyak_update(online: FlatParameters, target: FlatParameters, tau: float) -> None:
-    """theta_target <- (1 - tau) theta_target + tau theta (tau = 1: hard copy): one op."""
-    if tau >= 1.0:
-        target.data.copy_(online.data)
-    else:
-        target.data.lerp_(online.data, tau)
 
 
 class UnitBox:
@@ -281,7 +191,7 @@ class OffPolicyAgent:
     def bind_env(self, env) -> None:
         """Give HER the env's own `compute_reward` (her_reward=env)."""
         fn = getattr(getattr(env, "unwrapped", env), "compute_reward", None)
-        if fn is None:
+        if fn is None and self.config.her and self.config.her_reward == "env":
             raise EnvError(f"env {env} has no compute_reward, so her_reward=env cannot relabel with it")
         self._env_reward = fn
 

@@ -31,12 +31,12 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from rlplaybook.algos.off_policy import FlatAdam, FlatParameters
 from rlplaybook.algos.ppo import approx_kl
 from rlplaybook.buffers.rollout import RolloutBatch
 from rlplaybook.core.schedules import anneal
 from rlplaybook.nets.distributions import LOG_SQRT_2PI
 from rlplaybook.nets.fast_act import supports_fast_act
+from rlplaybook.nets.flat import FlatAdam, FlatParameters
 from rlplaybook.nets.heads import CategoricalHead
 
 # the activations' own backward kernels: one op each, from the activation's output y

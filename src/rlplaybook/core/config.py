@@ -196,16 +196,15 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 
 def parse_set_args(pairs: Iterable[str]) -> dict[str, Any]:
-    """`["lr=3e-4", "hidden_sizes=64,64"]` -> {"lr": "3e-4", ...} (values coerced later)."""
+    """`["lr=3e-4", "hidden_sizes=64,64"]` -> {"lr": "3e-4", ...}: raw text, which `coerce`
+    turns into the field's type (so `progress=off` stays the string 'off', not YAML's False)."""
     out: dict[str, Any] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
         key = key.strip()
         if not sep or not key:
             raise ConfigError(f"--set expects key=value, got {pair!r}")
-        parsed = parse_scalar(value)
-        # keep the raw text for strings so '1e-3' or '64,64' reach coerce() intact
-        out[key] = value if isinstance(parsed, str) else parsed
+        out[key] = value
     return out
 
 

@@ -22,7 +22,8 @@ FORMAT = "rlplaybook-checkpoint-v1"
 
 def _to_saveable(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
-        return torch.from_numpy(np.ascontiguousarray(obj).copy())
+        # shares memory with the array (saved synchronously), so a large replay is not copied
+        return torch.from_numpy(np.ascontiguousarray(obj))
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, dict):

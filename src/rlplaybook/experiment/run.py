@@ -118,8 +118,11 @@ def build_agent(spec: RunSpec) -> Any:
         torch.set_num_threads(spec.trainer.torch_threads)
         torch.manual_seed(spec.trainer.seed)
         np.random.seed(spec.trainer.seed % 2**32)
-        return cls(spec.agent, probe.observation_space, probe.action_space,
-                   spec.trainer.n_envs, spec.trainer.seed, total_steps=spec.trainer.total_steps)
+        agent = cls(spec.agent, probe.observation_space, probe.action_space,
+                    spec.trainer.n_envs, spec.trainer.seed, total_steps=spec.trainer.total_steps)
+        if hasattr(agent, "bind_env"):  # HER relabels with the env's own compute_reward
+            agent.bind_env(probe)
+        return agent
     finally:
         probe.close()
 
