@@ -92,14 +92,13 @@ class PPO(OnPolicyAgent):
             "ppo/clip_fraction": float(((log_ratio.exp() - 1.0).abs() > clip).float().mean()),
             "optim/grad_norm": sum(grad_norms) / len(grad_norms),
         }
-        metrics.update(self.rollout_stats())
-        metrics.update({
-            "optim/lr_policy": lr,
-            "ppo/clip_range": clip,
-            "ppo/ent_coef": ent_coef,
-            "ppo/epochs": epochs_run,
-        })
+        metrics.update(self.update_context(lr, clip, ent_coef, epochs_run))
         return metrics
+
+    def update_context(self, lr: float, clip: float, ent_coef: float, epochs_run: int) -> dict[str, float]:
+        """Rollout statistics and the schedules' current values, logged with every update."""
+        return {**self.rollout_stats(), "optim/lr_policy": lr, "ppo/clip_range": clip,
+                "ppo/ent_coef": ent_coef, "ppo/epochs": epochs_run}
 
 
 def approx_kl(log_ratio: torch.Tensor) -> float:

@@ -336,13 +336,7 @@ class FastPPOUpdate:
             metrics = self._metrics(records, clip)
         for p in self.flat.params:  # torch Adam keeps one step count per parameter
             agent.optimizer.state[p]["step"].copy_(self.adam.step_count)
-        metrics.update(agent.rollout_stats())
-        metrics.update({
-            "optim/lr_policy": lr,
-            "ppo/clip_range": clip,
-            "ppo/ent_coef": ent_coef,
-            "ppo/epochs": epochs_run,
-        })
+        metrics.update(agent.update_context(lr, clip, ent_coef, epochs_run))
         return metrics
 
     def _epochs(self, clip: float, ent_coef: float) -> tuple[list[StepRecord], int]:
