@@ -11,8 +11,6 @@ import numpy as np
 from rlplaybook.core.errors import ConfigError
 from rlplaybook.experiment.stats import bootstrap_ci
 
-CURVE_KEYS = ("eval/return_mean", "episode/return_mean", "episode/return")
-
 
 def read_metrics(run_dir: str) -> list[dict]:
     path = os.path.join(run_dir, "metrics.jsonl")
@@ -71,8 +69,9 @@ def plot_runs(
     fig, ax = plt.subplots(figsize=(7, 4.2))
     lo = max(xs[0] for xs, _ in curves)
     hi = min(xs[-1] for xs, _ in curves)
+    single = len(curves) == 1  # one run: its own line is the curve, drawn solid
     for xs, ys in curves:
-        ax.plot(xs, ys, color="tab:blue", alpha=0.25, linewidth=0.8)
+        ax.plot(xs, ys, color="tab:blue", alpha=1.0 if single else 0.25, linewidth=1.6 if single else 0.8)
     if len(curves) > 1 and hi > lo:
         grid = np.linspace(lo, hi, points)
         stacked = np.stack([np.interp(grid, xs, ys) for xs, ys in curves])
