@@ -241,6 +241,7 @@ def describe(cfg_cls: type) -> list[tuple[str, str, str, str]]:
         if meta.get("min") is not None or meta.get("max") is not None:
             lo = meta.get("min")
             hi = meta.get("max")
-            rng = f" [{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
+            left = "(" if meta.get("min_exclusive") else "["
+            rng = f" {left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
         rows.append((f.name, type_name(types_[f.name]), repr(default), meta.get("help", "") + rng))
     return rows
