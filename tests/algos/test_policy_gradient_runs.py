@@ -46,9 +46,15 @@ def test_checkpoint_restores_the_exact_policy(tmp_path):
     assert agent.obs_rms.count > 100  # the normalizer statistics were saved, not re-initialised
 
 
-def test_continuous_actions_with_squash_and_normalization_run(tmp_path):
-    summary, _ = short_run(tmp_path, env="Pendulum-v1", steps=256, squash=True, normalize_obs=True)
-    assert np.isfinite(summary["eval/return_mean"])
+def test_squashed_actions_stay_inside_the_box_without_clipping(tmp_path):
+    _, run_dir = short_run(tmp_path, env="Pendulum-v1", steps=256, squash=True, normalize_obs=True,
+                           log_std_init=1.0)
+    _, agent, _ = run.load_run(run_dir)
+    obs = np.random.default_rng(0).normal(size=(512, 3)).astype(np.float32)
+    raw = agent.net.act(agent.normalize(obs, update=False)).actions  # before any env clipping
+    assert np.abs(raw).max() <= 2.0  # Pendulum's torque bound, enforced by tanh alone
+    assert np.abs(raw).max() > 1.5  # wide std: samples really reach toward the bounds
+    assert agent.obs_rms.count >= 256
 
 
 def test_unsupported_action_space_is_a_clear_error():

@@ -78,3 +78,25 @@ def test_atomic_save_leaves_no_temp_files_on_failure(tmp_path):
     with pytest.raises(RuntimeError):
         save_checkpoint(str(tmp_path / "c.pt"), {"x": Boom()})
     assert os.listdir(tmp_path) == []
+
+
+def test_checkpoint_for_other_spaces_is_refused_by_name(tmp_path):
+    spec = run.resolve("q-learning", "rlplaybook/GridWorld-v0",
+                       sets={"tensorboard": False, "env_kwargs": {"size": [3, 3]}},
+                       flags={"total_steps": 300})
+    _, run_dir = run.train(spec, str(tmp_path / "run"), console=False)
+    config_path = os.path.join(run_dir, "config.yaml")
+    cfg = yaml.safe_load(open(config_path))
+    cfg["env_kwargs"] = {"size": [4, 4]}  # a different state space than the checkpoint's
+    with open(config_path, "w") as fh:
+        yaml.safe_dump(cfg, fh)
+    with pytest.raises(CheckpointError, match=r"Discrete\(9\).*do not match the env's Discrete\(16\)"):
+        run.evaluate_run(run_dir)
+
+
+def test_interquartile_mean_ignores_the_outer_quartiles():
+    from rlplaybook.experiment.stats import bootstrap_ci, interquartile_mean
+
+    assert interquartile_mean([1, 2, 3, 4, 5, 6, 7, 1000]) == pytest.approx(4.5)  # mean of 3..6
+    lo, hi = bootstrap_ci([1.0, 2.0, 3.0, 4.0])
+    assert 1.0 <= lo < 2.5 < hi <= 4.0

@@ -36,6 +36,12 @@ class Transition:
 
 
 class Agent(Protocol):
+    """Required members below. Optional ones the shared parts look for:
+    `predict_values(obs)` (V estimates, for the value probes), `probe_settings` (config for
+    `rlplaybook probe`), `recurrent` (True: evaluation passes `episode_starts=` to `act` so
+    memory resets per episode) and `bind_env(env)` (given the env before training; HER uses
+    its `compute_reward`)."""
+
     name: ClassVar[str]
     Config: ClassVar[type]
     # Fields of the Trainer config this algorithm wants different by default (e.g. n_envs).

@@ -24,7 +24,7 @@ import yaml
 
 from rlplaybook.algos.registry import get_algorithm
 from rlplaybook.core.config import apply_overrides, fields_of, load_yaml, to_dict, validate
-from rlplaybook.core.errors import ConfigError, unknown
+from rlplaybook.core.errors import CheckpointError, ConfigError, unknown
 from rlplaybook.envs.make import check_env_id, make_env, make_vec_env
 from rlplaybook.experiment.callbacks import Callback, CheckpointCallback, EvalCallback
 from rlplaybook.experiment.checkpoint import atomic_write_text, latest_checkpoint, load_checkpoint
@@ -136,13 +136,18 @@ def default_run_dir(spec: RunSpec, root: str = "runs") -> str:
     return os.path.join(root, f"{spec.algo}-{env}-s{spec.trainer.seed}-{stamp}")
 
 
-def _checkpoint_meta(spec: RunSpec, agent: Any) -> dict[str, Any]:
+def _checkpoint_meta(spec: RunSpec) -> dict[str, Any]:
     return {"algo": spec.algo, "env": spec.env, "config": spec.to_dict(),
-            "spaces": spaces_signature(agent)}
+            "spaces": spaces_signature(spec)}
 
 
-def spaces_signature(agent: Any) -> str:
-    return f"{getattr(agent, 'obs_space', None)!r} -> {getattr(agent, 'action_space', None)!r}"
+def spaces_signature(spec: RunSpec) -> str:
+    """The env's observation and action spaces as text: a checkpoint only fits the same."""
+    env = make_env(spec.env, spec.trainer.env_kwargs, spec.trainer.frame_stack)
+    try:
+        return f"{env.observation_space!r} -> {env.action_space!r}"
+    finally:
+        env.close()
 
 
 def train(
@@ -185,7 +190,7 @@ def resume(
     spec = resolve(config_file=config_path, flags={"total_steps": total_steps})
     agent = build_agent(spec)
     ckpt = load_checkpoint(latest_checkpoint(run_dir), algo=spec.algo)
-    _check_compatible(ckpt, spec, agent)
+    _check_compatible(ckpt, spec)
     agent.load_state_dict(ckpt["agent"])
     _truncate_metrics(os.path.join(run_dir, "metrics.jsonl"), int(ckpt["steps"]))
     envs = make_vec_env(spec.env, spec.trainer.n_envs, spec.trainer.env_kwargs,
@@ -204,7 +209,7 @@ def _run(spec, agent, envs, logger, run_dir, callbacks, trainer_state=None) -> d
         CheckpointCallback(trainer_cfg.checkpoint_every),
     ]
     trainer = Trainer(agent, envs, trainer_cfg, spec.env, logger, run_dir, all_callbacks,
-                      checkpoint_meta=_checkpoint_meta(spec, agent))
+                      checkpoint_meta=_checkpoint_meta(spec))
     if trainer_state is not None:
         trainer.load_state_dict(trainer_state)
     try:
@@ -216,13 +221,12 @@ def _run(spec, agent, envs, logger, run_dir, callbacks, trainer_state=None) -> d
     return summary
 
 
-def _check_compatible(ckpt: Mapping[str, Any], spec: RunSpec, agent: Any) -> None:
+def _check_compatible(ckpt: Mapping[str, Any], spec: RunSpec) -> None:
     if ckpt.get("env") != spec.env:
-        raise ConfigError(f"checkpoint was trained on env {ckpt.get('env')!r}, not {spec.env!r}")
-    if ckpt.get("spaces") != spaces_signature(agent):
-        raise ConfigError(
-            f"checkpoint spaces {ckpt.get('spaces')} do not match the env's {spaces_signature(agent)}"
-        )
+        raise CheckpointError(f"checkpoint was trained on env {ckpt.get('env')!r}, not {spec.env!r}")
+    expected = spaces_signature(spec)
+    if ckpt.get("spaces") != expected:
+        raise CheckpointError(f"checkpoint spaces {ckpt.get('spaces')} do not match the env's {expected}")
 
 
 def _truncate_metrics(path: str, steps: int) -> None:
@@ -249,7 +253,7 @@ def load_run(run_dir: str, checkpoint: str | None = None) -> tuple[RunSpec, Any,
     spec = resolve(config_file=config_path)
     agent = build_agent(spec)
     ckpt = load_checkpoint(checkpoint or latest_checkpoint(run_dir), algo=spec.algo)
-    _check_compatible(ckpt, spec, agent)
+    _check_compatible(ckpt, spec)
     agent.load_state_dict(ckpt["agent"])
     return spec, agent, ckpt
 
