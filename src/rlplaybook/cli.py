@@ -33,9 +33,12 @@ def field_table(cfg_cls: type, title: str) -> str:
 
 def train_epilog(argv: Sequence[str]) -> str:
     from rlplaybook.algos.registry import algorithm_names, get_algorithm
+    from rlplaybook.experiment.extensions import extension_classes
     from rlplaybook.experiment.trainer import TrainerConfig
 
     parts = [field_table(TrainerConfig, "trainer fields (every algorithm; --set key=value)")]
+    for key, ext in extension_classes().items():
+        parts.append(field_table(ext.Config, f"{key} fields (every algorithm; --set key=value)"))
     named = [a for a in argv if a in algorithm_names()]
     if named:
         cls = get_algorithm(named[0])

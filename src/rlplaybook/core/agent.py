@@ -71,3 +71,36 @@ class Agent(Protocol):
     def state_dict(self) -> dict[str, Any]: ...
 
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+class AgentWrapper:
+    """Composition around an agent (bonuses, reward terms, Lagrangian penalties).
+
+    Everything not overridden is forwarded, optional members included (`recurrent`,
+    `predict_values`, `bind_env`, ...), so the Trainer, evaluation and checkpoints treat a
+    wrapped agent like the agent itself. Subclasses extend `state_dict` with their own state
+    under their own key and call `super()` for the inner agent's.
+    """
+
+    def __init__(self, agent: Any) -> None:
+        self.agent = agent
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "agent":  # not set yet (e.g. during unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.agent, name)
+
+    def act(self, obs: Any, deterministic: bool = False, **kwargs: Any) -> np.ndarray:
+        return self.agent.act(obs, deterministic, **kwargs)
+
+    def observe(self, transition: Transition) -> None:
+        self.agent.observe(transition)
+
+    def update(self) -> dict[str, float] | None:
+        return self.agent.update()
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"agent": self.agent.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.agent.load_state_dict(state["agent"])

@@ -9,6 +9,7 @@ which silently broke bootstrapping in libraries that assumed the old behaviour.)
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -66,18 +67,24 @@ def make_vec_env(
     vectorization: str = "sync",
     default_time_limit: int | None = None,
     frame_stack: int = 1,
+    wrap: Callable[[gym.Env, int], gym.Env] | None = None,
 ) -> gym.vector.VectorEnv:
     """n_envs copies of env_id in one Sync- or AsyncVectorEnv with SAME_STEP autoreset.
 
     `default_time_limit` truncates episodes of envs that register no limit of their own
-    (CliffWalking has none, so a greedy policy that walks in circles would never end)."""
+    (CliffWalking has none, so a greedy policy that walks in circles would never end).
+    `wrap(env, index)` wraps env number `index` (extensions: curricula, randomization)."""
     check_env_id(env_id)
     if vectorization not in ("sync", "async"):
         raise EnvError(unknown("vectorization", vectorization, ["sync", "async"]))
     limit = {}
     if default_time_limit is not None and gym.spec(env_id).max_episode_steps is None:
         limit["max_episode_steps"] = default_time_limit
-    make_env(env_id, env_kwargs, frame_stack, **limit).close()  # fail here, not in a worker
-    fns = [lambda: make_env(env_id, env_kwargs, frame_stack, **limit) for _ in range(n_envs)]
+    def build(index: int) -> gym.Env:
+        env = make_env(env_id, env_kwargs, frame_stack, **limit)
+        return wrap(env, index) if wrap is not None else env
+
+    build(0).close()  # fail here, not in a worker
+    fns = [lambda i=i: build(i) for i in range(n_envs)]
     cls = gym.vector.SyncVectorEnv if vectorization == "sync" else gym.vector.AsyncVectorEnv
     return cls(fns, autoreset_mode=AutoresetMode.SAME_STEP)

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 if TYPE_CHECKING:
     from rlplaybook.experiment.trainer import Trainer
 
@@ -19,6 +21,12 @@ class Callback:
 
     def on_steps(self, trainer: Trainer) -> None:
         pass
+
+    def on_episodes(self, trainer: Trainer, done: np.ndarray, info: dict,
+                    returns: np.ndarray, lengths: np.ndarray) -> None:
+        """Some episodes just ended: `done` masks the envs, `info` is the vector step's info
+        (SAME_STEP: final infos under `info["final_info"]`), `returns`/`lengths` are those
+        episodes' (in env order). Called only for callbacks that override it."""
 
     def on_end(self, trainer: Trainer) -> None:
         pass

@@ -3,6 +3,7 @@ run sees the same start states and differences between evaluations are the agent
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -26,11 +27,14 @@ def evaluate(
     env_kwargs: dict | None = None,
     max_parallel: int = 8,
     frame_stack: int = 1,
+    wrap: Callable[[Any, int], Any] | None = None,
+    prefix: str = "eval",
 ) -> dict[str, float]:
+    """Greedy episodes; metrics under `prefix/` (held-out evaluations use their own)."""
     k = min(episodes, max_parallel)
     quota = np.array([episodes // k + (i < episodes % k) for i in range(k)])
     envs = make_vec_env(env_id, k, env_kwargs, default_time_limit=EVAL_TIME_LIMIT,
-                        frame_stack=frame_stack)
+                        frame_stack=frame_stack, wrap=wrap)
     try:
         obs, _ = envs.reset(seed=seed)
         returns: list[float] = []
@@ -64,11 +68,11 @@ def evaluate(
         envs.close()
     r = np.asarray(returns)
     out = {
-        "eval/return_mean": float(r.mean()) if r.size else float("nan"),
-        "eval/return_std": float(r.std()) if r.size else float("nan"),
-        "eval/len_mean": float(np.mean(lengths)) if lengths else float("nan"),
-        "eval/episodes": int(r.size),
+        f"{prefix}/return_mean": float(r.mean()) if r.size else float("nan"),
+        f"{prefix}/return_std": float(r.std()) if r.size else float("nan"),
+        f"{prefix}/len_mean": float(np.mean(lengths)) if lengths else float("nan"),
+        f"{prefix}/episodes": int(r.size),
     }
     if successes:
-        out["eval/success_rate"] = float(np.mean(successes))
+        out[f"{prefix}/success_rate"] = float(np.mean(successes))
     return out

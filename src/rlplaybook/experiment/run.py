@@ -14,7 +14,7 @@ import re
 import shutil
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
@@ -29,6 +29,7 @@ from rlplaybook.envs.make import check_env_id, make_env, make_vec_env
 from rlplaybook.experiment.callbacks import Callback, CheckpointCallback, EvalCallback
 from rlplaybook.experiment.checkpoint import atomic_write_text, latest_checkpoint, load_checkpoint
 from rlplaybook.experiment.evaluation import eval_seed, evaluate
+from rlplaybook.experiment.extensions import build_extensions, extension_classes
 from rlplaybook.experiment.trainer import Trainer, TrainerConfig
 from rlplaybook.track.logger import STEP_KEY, Logger
 
@@ -41,9 +42,13 @@ class RunSpec:
     env: str
     trainer: TrainerConfig
     agent: Any  # the algorithm's Config dataclass
+    sections: dict[str, Any] = field(default_factory=dict)  # extension key -> its Config
 
     def to_dict(self) -> dict[str, Any]:
-        return {"algo": self.algo, "env": self.env, **to_dict(self.trainer), **to_dict(self.agent)}
+        out = {"algo": self.algo, "env": self.env, **to_dict(self.trainer), **to_dict(self.agent)}
+        for section in self.sections.values():
+            out.update(to_dict(section))
+        return out
 
 
 def preset_name(env_id: str) -> str:
@@ -81,6 +86,13 @@ def resolve(
     trainer_fields, agent_fields = fields_of(TrainerConfig), fields_of(cls.Config)
     clash = set(trainer_fields) & set(agent_fields)
     assert not clash, f"{algo} config shadows trainer fields {clash}"
+    section_classes = {key: ext.Config for key, ext in extension_classes().items()}
+    section_of: dict[str, str] = {}  # field name -> extension key
+    for key, cfg_cls in section_classes.items():
+        for name in fields_of(cfg_cls):
+            assert name not in trainer_fields and name not in agent_fields and name not in section_of, (
+                f"extension {key!r} field {name!r} clashes with another config field")
+            section_of[name] = key
     layers = [
         ("algorithm defaults", getattr(cls, "trainer_defaults", {})),
         (f"preset {algo}/{preset_name(env)}", load_preset(algo, env)),
@@ -90,28 +102,58 @@ def resolve(
     ]
     trainer_values: dict[str, Any] = {}
     agent_values: dict[str, Any] = {}
+    section_values: dict[str, dict[str, Any]] = {key: {} for key in section_classes}
     for source, values in layers:
         for key, value in values.items():
             if key in trainer_fields:
                 trainer_values[key] = value
             elif key in agent_fields:
                 agent_values[key] = value
+            elif key in section_of:
+                section_values[section_of[key]][key] = value
             elif key in TOP_LEVEL_KEYS:
                 raise ConfigError(f"{key!r} cannot be set from {source}; use the command line")
             else:
                 raise ConfigError(
                     unknown(f"config key (from {source}) for {algo}", key,
-                            [*trainer_fields, *agent_fields])
+                            [*trainer_fields, *agent_fields, *section_of])
                 )
     trainer = validate(apply_overrides(TrainerConfig(), trainer_values))
     agent_cfg = validate(apply_overrides(cls.Config(), agent_values))
-    return RunSpec(algo, env, trainer, agent_cfg)
+    sections = {key: validate(apply_overrides(cfg_cls(), section_values[key]))
+                for key, cfg_cls in section_classes.items()}
+    return RunSpec(algo, env, trainer, agent_cfg, sections)
 
 
-def build_agent(spec: RunSpec) -> Any:
-    """Check the env's spaces suit the algorithm, then construct the agent (seeded)."""
+def env_wrap(spec: RunSpec, training: bool, extensions: Sequence[Any] | None = None):
+    """`wrap(env, index)` applying every enabled extension's env wrappers (None: none)."""
+    exts = build_extensions(spec) if extensions is None else extensions
+    if not exts:
+        return None
+
+    def wrap(env: Any, index: int) -> Any:
+        for ext in exts:
+            env = ext.wrap_env(env, index, training)
+        return env
+
+    return wrap
+
+
+def make_train_envs(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
+    return make_vec_env(spec.env, spec.trainer.n_envs, spec.trainer.env_kwargs,
+                        spec.trainer.vectorization, frame_stack=spec.trainer.frame_stack,
+                        wrap=env_wrap(spec, True, extensions))
+
+
+def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
+    """Check the env's spaces suit the algorithm, then construct the agent (seeded) and
+    wrap it in the enabled extensions' agent wrappers."""
     cls = get_algorithm(spec.algo)
+    exts = build_extensions(spec) if extensions is None else extensions
     probe = make_env(spec.env, spec.trainer.env_kwargs, spec.trainer.frame_stack)
+    wrap = env_wrap(spec, True, exts)
+    if wrap is not None:
+        probe = wrap(probe, 0)
     try:
         cls.check_spaces(probe.observation_space, probe.action_space)
         # thread count first: initialisation results depend on it, not only speed
@@ -122,6 +164,8 @@ def build_agent(spec: RunSpec) -> Any:
                     spec.trainer.n_envs, spec.trainer.seed, total_steps=spec.trainer.total_steps)
         if hasattr(agent, "bind_env"):  # HER relabels with the env's own compute_reward
             agent.bind_env(probe)
+        for ext in exts:
+            agent = ext.wrap_agent(agent, probe.observation_space, probe.action_space)
         return agent
     finally:
         probe.close()
@@ -165,16 +209,16 @@ def train(
                 f"run directory {run_dir!r} already holds a run; pass --overwrite to replace "
                 f"it or --resume {run_dir} to continue it"
             )
-    agent = build_agent(spec)
-    envs = make_vec_env(spec.env, spec.trainer.n_envs, spec.trainer.env_kwargs,
-                        spec.trainer.vectorization, frame_stack=spec.trainer.frame_stack)
+    extensions = build_extensions(spec)
+    agent = build_agent(spec, extensions)
+    envs = make_train_envs(spec, extensions)
     if os.path.exists(run_dir) and overwrite:
         shutil.rmtree(run_dir)
     os.makedirs(run_dir, exist_ok=True)
     atomic_write_text(os.path.join(run_dir, "config.yaml"),
                       yaml.safe_dump(spec.to_dict(), sort_keys=False))
     logger = Logger.for_run(run_dir, spec.trainer.tensorboard, console=console)
-    return _run(spec, agent, envs, logger, run_dir, callbacks), run_dir
+    return _run(spec, agent, envs, logger, run_dir, callbacks, extensions), run_dir
 
 
 def resume(
@@ -188,28 +232,34 @@ def resume(
     if not os.path.isfile(config_path):
         raise ConfigError(f"--resume {run_dir!r}: no config.yaml there, so it is not a run")
     spec = resolve(config_file=config_path, flags={"total_steps": total_steps})
-    agent = build_agent(spec)
+    extensions = build_extensions(spec)
+    agent = build_agent(spec, extensions)
     ckpt = load_checkpoint(latest_checkpoint(run_dir), algo=spec.algo)
     _check_compatible(ckpt, spec)
     agent.load_state_dict(ckpt["agent"])
     _truncate_metrics(os.path.join(run_dir, "metrics.jsonl"), int(ckpt["steps"]))
-    envs = make_vec_env(spec.env, spec.trainer.n_envs, spec.trainer.env_kwargs,
-                        spec.trainer.vectorization, frame_stack=spec.trainer.frame_stack)
+    envs = make_train_envs(spec, extensions)
     if total_steps is not None:
         atomic_write_text(config_path, yaml.safe_dump(spec.to_dict(), sort_keys=False))
     logger = Logger.for_run(run_dir, spec.trainer.tensorboard, console=console, append=True)
-    return _run(spec, agent, envs, logger, run_dir, callbacks, ckpt["trainer"]), run_dir
+    return _run(spec, agent, envs, logger, run_dir, callbacks, extensions, ckpt["trainer"]), run_dir
 
 
-def _run(spec, agent, envs, logger, run_dir, callbacks, trainer_state=None) -> dict[str, Any]:
+def _run(spec, agent, envs, logger, run_dir, callbacks, extensions,
+         trainer_state=None) -> dict[str, Any]:
     trainer_cfg = spec.trainer
+    for ext in extensions:
+        for backend in ext.backends(run_dir):
+            logger.add_backend(backend)
     all_callbacks = [
         EvalCallback(trainer_cfg.eval_every, trainer_cfg.stop_at_return),
+        *[cb for ext in extensions for cb in ext.callbacks()],
         *callbacks,
         CheckpointCallback(trainer_cfg.checkpoint_every),
     ]
     trainer = Trainer(agent, envs, trainer_cfg, spec.env, logger, run_dir, all_callbacks,
-                      checkpoint_meta=_checkpoint_meta(spec))
+                      checkpoint_meta=_checkpoint_meta(spec),
+                      eval_wrap=env_wrap(spec, False, extensions))
     if trainer_state is not None:
         trainer.load_state_dict(trainer_state)
     try:
@@ -264,6 +314,6 @@ def evaluate_run(run_dir: str, episodes: int | None = None,
     spec, agent, ckpt = load_run(run_dir, checkpoint)
     result = evaluate(agent, spec.env, episodes or spec.trainer.eval_episodes,
                       seed=eval_seed(spec.trainer.seed), env_kwargs=spec.trainer.env_kwargs,
-                      frame_stack=spec.trainer.frame_stack)
+                      frame_stack=spec.trainer.frame_stack, wrap=env_wrap(spec, False))
     result["time/steps"] = int(ckpt["steps"])
     return result

@@ -62,6 +62,7 @@ class Trainer:
         run_dir: str | None = None,
         callbacks: Sequence[Callback] = (),
         checkpoint_meta: dict[str, Any] | None = None,
+        eval_wrap: Any = None,
     ) -> None:
         self.agent = agent
         self.envs = envs
@@ -71,6 +72,7 @@ class Trainer:
         self.run_dir = run_dir
         self.callbacks = list(callbacks)
         self.checkpoint_meta = dict(checkpoint_meta or {})
+        self.eval_wrap = eval_wrap  # extensions' wrappers for the evaluation env
         self.n_envs = envs.num_envs
         self.steps = 0
         self.episodes = 0
@@ -93,6 +95,8 @@ class Trainer:
         for cb in self.callbacks:
             cb.on_start(self)
         next_event = self._next_event()
+        episode_cbs = [cb for cb in self.callbacks
+                       if type(cb).on_episodes is not Callback.on_episodes]
 
         obs, _ = envs.reset(seed=cfg.seed + self.steps)
         ep_return = np.zeros(self.n_envs, dtype=np.float64)
@@ -110,6 +114,8 @@ class Trainer:
             if any_done:
                 for i in np.flatnonzero(done):
                     self._episode_done(float(ep_return[i]), int(ep_length[i]), per_episode)
+                for cb in episode_cbs:
+                    cb.on_episodes(self, done, info, ep_return[done], ep_length[done])
                 ep_return[done] = 0.0
                 ep_length[done] = 0
                 progress.update(self.steps, self.recent_returns[-1])
@@ -175,6 +181,7 @@ class Trainer:
             seed=eval_seed(self.config.seed),
             env_kwargs=self.config.env_kwargs,
             frame_stack=self.config.frame_stack,
+            wrap=self.eval_wrap,
         )
         result["time/wall_clock"] = self.wall_clock()
         self.last_eval = result

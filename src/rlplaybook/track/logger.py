@@ -114,6 +114,9 @@ class Logger:
     def __init__(self, backends: list[Backend] | None = None) -> None:
         self.backends: list[Backend] = list(backends or [])
 
+    def add_backend(self, backend: Backend) -> None:
+        self.backends.append(backend)
+
     def log(self, metrics: Mapping[str, Any], step: int) -> None:
         plain = {k: _plain(v) for k, v in metrics.items() if k != STEP_KEY}
         for backend in self.backends:
