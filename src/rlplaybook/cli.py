@@ -69,6 +69,9 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue RUN_DIR from its last checkpoint")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--ray-workers", type=int, metavar="W",
+                   help="collect with W Ray env runners, n_envs/W envs each (ppo, a2c)")
+    p.add_argument("--ray-address", help="Ray cluster for --ray-workers (default: a local Ray)")
 
     p = sub.add_parser("eval", help="reload a run's agent and evaluate it greedily")
     p.add_argument("run_dir")
@@ -111,7 +114,43 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     p.add_argument("algo")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
+    _add_platform_parsers(sub)
+    p = sub.add_parser("curves", help="success vs difficulty, train vs held-out return, shaped share")
+    p.add_argument("run_dir")
+    p.add_argument("--out", help="PNG file (default RUN_DIR/curves.png)")
     return parser
+
+
+def _add_platform_parsers(sub) -> None:
+    p = sub.add_parser("sweep", help="seeds x a config grid, each trial a run directory")
+    p.add_argument("algo")
+    p.add_argument("--env", required=True)
+    p.add_argument("--seeds", type=int, default=5, help="seeds per grid point (default 5)")
+    p.add_argument("--seed-start", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2",
+                   help="values to sweep for a config field (repeatable; brackets keep commas)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a config field for every trial (repeatable)")
+    p.add_argument("--config", help="YAML file of config fields for every trial")
+    p.add_argument("--steps", type=int, help="env steps per trial")
+    p.add_argument("--backend", default="local", help="local (process pool) or ray (default local)")
+    p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
+    p.add_argument("--workers", type=int, help="parallel trials (default: the cores)")
+    p.add_argument("--cpus-per-trial", type=float, default=1.0, help="Ray CPUs per trial (default 1)")
+    p.add_argument("--sweep-dir", help="where to write (default sweeps/ALGO-ENV-TIME); rerun to resume")
+    p.add_argument("--json", action="store_true", help="print the manifest as JSON")
+
+    p = sub.add_parser("compare", help="mean/CI/median/IQM table and plots over seeds and methods")
+    p.add_argument("paths", nargs="+", metavar="RUN_OR_SWEEP")
+    p.add_argument("--out", help="folder for curves.png, profile.png, compare.json")
+    p.add_argument("--key", help="metric for the curves (default: the return)")
+    p.add_argument("--metric", help="summary metric scored per run (default eval/return_mean)")
+    p.add_argument("--x", default="steps", help="x axis: steps or wall (default steps)")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("report", help="write one self-contained HTML page about a run")
+    p.add_argument("run_dir")
+    p.add_argument("--out", help="HTML file (default RUN_DIR/report.html)")
 
 
 def _solve_epilog() -> str:
@@ -138,7 +177,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     else:
         spec = run.resolve(args.algo, args.env, args.config, sets,
                            {"seed": args.seed, "total_steps": args.steps})
-        summary, run_dir = run.train(spec, args.run_dir, overwrite=args.overwrite)
+        if args.ray_workers is not None or args.ray_address:
+            from rlplaybook.distributed.rollouts import train_on_ray
+
+            summary, run_dir = train_on_ray(spec, args.run_dir, args.ray_workers or 1, args.ray_address,
+                                            overwrite=args.overwrite)
+        else:
+            summary, run_dir = run.train(spec, args.run_dir, overwrite=args.overwrite)
     _print_result({**summary, "run_dir": run_dir}, args.json)
     return 0
 
@@ -227,8 +272,53 @@ def cmd_probe(args: argparse.Namespace) -> int:
     return 0 if all(r["passed"] for r in results) else 1
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from rlplaybook.experiment.sweep import parse_grid, sweep
+
+    manifest = sweep(args.algo, args.env, args.seeds, parse_grid(args.grid), args.backend,
+                     args.sweep_dir, args.workers, args.address, parse_set_args(args.set), args.steps,
+                     args.config, args.seed_start, args.cpus_per_trial)
+    counts: dict[str, int] = {}
+    for t in manifest["trials"]:
+        counts[t["status"]] = counts.get(t["status"], 0) + 1
+    if args.json:
+        print(json.dumps(manifest, indent=2))
+    else:
+        for t in manifest["trials"]:
+            if t["status"] == "failed":
+                print(f"FAILED  {t['name']}: {t.get('error', '')}")
+        print(f"sweep {manifest['sweep_dir']}: " + ", ".join(f"{n} {k}" for k, n in sorted(counts.items())))
+    return 1 if counts.get("failed") else 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from rlplaybook.experiment.compare import compare, format_table
+
+    result = compare(args.paths, args.out, key=args.key, metric=args.metric, x=args.x)
+    print(json.dumps(result, indent=2) if args.json else format_table(result))
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from rlplaybook.experiment.report import build_report
+
+    print(build_report(args.run_dir, args.out))
+    return 0
+
+
+def cmd_curves(args: argparse.Namespace) -> int:
+    import os
+
+    from rlplaybook.experiment.plots import plot_playbook_curves
+
+    print(plot_playbook_curves(args.run_dir, args.out or os.path.join(args.run_dir, "curves.png")))
+    return 0
+
+
 COMMANDS = {"train": cmd_train, "eval": cmd_eval, "solve": cmd_solve, "bandit": cmd_bandit,
             "plot": cmd_plot, "list": cmd_list, "probe": cmd_probe}
+COMMANDS.update(sweep=cmd_sweep, compare=cmd_compare, report=cmd_report)
+COMMANDS.update(curves=cmd_curves)
 
 
 def _print_result(result: dict, as_json: bool) -> None:

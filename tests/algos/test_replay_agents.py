@@ -82,7 +82,7 @@ def test_checkpoint_round_trip_restores_the_agent_and_its_replay(case, tmp_path)
 
 
 def test_checkpoint_without_replay_stays_small_and_restarts_learning_safely(tmp_path):
-    _, run_dir, trained = train("sac", tmp_path, "run")
+    _, run_dir, trained = train("sac", tmp_path, "run", replay_in_checkpoint=False)
     _, restored, _ = run.load_run(run_dir)
     assert restored.buffer.size == 0 and restored.steps == trained.steps
     assert restored.update() is None  # nothing to sample yet: no update, no crash

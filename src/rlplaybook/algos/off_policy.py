@@ -56,7 +56,8 @@ class OffPolicyConfig:
     her_distance_threshold: float = param(0.05, "goal tolerance of her_reward=sparse", min=0.0)
     her_terminal_on_success: bool = param(True, "a relabelled step reaching its goal is terminal")
     log_every: int = param(1_000, "env steps between metric lines", min=1)
-    replay_in_checkpoint: bool = param(False, "save the replay contents with checkpoints")
+    replay_in_checkpoint: bool = param(
+        True, "save the replay contents with checkpoints (false: smaller files, approximate resume)")
 
     def __post_init__(self) -> None:
         if self.batch_size > self.buffer_size:
@@ -136,12 +137,17 @@ class ValueReturnTracker:
             self.starting |= dones
 
     def state_dict(self) -> dict[str, Any]:
-        """Finished episodes only: a resumed run restarts its envs, so partial ones are gone."""
-        return {"estimates": list(self.recent_estimates), "returns": list(self.recent_returns)}
+        """Finished episodes, and the running ones (the envs' state is resumed too)."""
+        return {"estimates": list(self.recent_estimates), "returns": list(self.recent_returns),
+                "running": {"starting": self.starting.copy(), "estimate": self.estimate.copy(),
+                            "returns": self.returns.copy(), "discount": self.discount.copy()}}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.recent_estimates.extend(float(x) for x in state["estimates"])
         self.recent_returns.extend(float(x) for x in state["returns"])
+        for name, value in state.get("running", {}).items():
+            current = getattr(self, name)
+            current[...] = np.asarray(value, dtype=current.dtype)
 
     def metrics(self, prefix: str) -> dict[str, float]:
         if not self.recent_returns:
@@ -173,6 +179,8 @@ class OffPolicyAgent:
         self.next_log = config.log_every
         self.tracker = ValueReturnTracker(n_envs, config.gamma)
         self._stats: list[dict[str, torch.Tensor]] = []
+        self.nan_count = 0  # optimizer steps skipped for a non-finite gradient
+        self.nan_streak = 0  # training rounds in a row that skipped one
 
     def make_buffer(self, seed: int, extras) -> ReplayBuffer:
         c = self.config
@@ -256,12 +264,14 @@ class OffPolicyAgent:
         self.pending_rounds = 0
         log_now = self.steps >= self.next_log
         beta = anneal("linear", c.per_beta, 1.0, self.progress)  # IS exponent annealed to 1
+        skipped_before = self.nan_count
         for _ in range(c.gradient_steps):
             batch = self.buffer.sample(c.batch_size, beta)
             self.gradient_steps += 1
             stats = self.learn(batch, record=log_now)
             if log_now:
                 self._stats.append(stats)
+        self.nan_streak = self.nan_streak + 1 if self.nan_count > skipped_before else 0
         if not log_now:
             return None
         self.next_log = (self.steps // c.log_every + 1) * c.log_every
@@ -279,6 +289,10 @@ class OffPolicyAgent:
     def step_optimizer(self, optimizer: FlatAdam, loss: torch.Tensor) -> None:
         optimizer.zero_grad()
         loss.backward()
+        # one norm over the flat grad: a NaN/inf step is skipped and counted, not applied
+        if not bool(torch.isfinite(torch.linalg.vector_norm(optimizer.flat.grad))):
+            self.nan_count += 1
+            return
         if self.config.max_grad_norm > 0:
             optimizer.clip_grad_norm(self.config.max_grad_norm)
         optimizer.step()
@@ -306,6 +320,7 @@ class OffPolicyAgent:
             "gradient_steps": self.gradient_steps,
             "pending_rounds": self.pending_rounds,
             "next_log": self.next_log,
+            "nan_count": self.nan_count,
             "replay": self.buffer.state_dict(self.config.replay_in_checkpoint),
             "value_tracker": self.tracker.state_dict(),
         })
@@ -317,6 +332,7 @@ class OffPolicyAgent:
         self.rng.bit_generator.state = state["rng"]
         self.steps, self.gradient_steps = int(state["steps"]), int(state["gradient_steps"])
         self.pending_rounds, self.next_log = int(state["pending_rounds"]), int(state["next_log"])
+        self.nan_count = int(state.get("nan_count", 0))
         self.buffer.load_state_dict(state["replay"])
         self.tracker = ValueReturnTracker(self.n_envs, self.config.gamma)
         self.tracker.load_state_dict(state["value_tracker"])

@@ -6,6 +6,7 @@ Each algorithm file adds only its loss (`learn`). The loop itself is the Trainer
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -19,6 +20,7 @@ from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError
 from rlplaybook.core.running_stats import ReturnNormalizer, RunningMeanStd
 from rlplaybook.core.schedules import anneal
+from rlplaybook.envs.snapshot import capture_object, restore_object
 from rlplaybook.nets.policy import ActorCritic
 
 
@@ -83,8 +85,12 @@ class OnPolicyAgent:
         self.reward_norm = ReturnNormalizer(n_envs, config.gamma) if config.normalize_reward else None
         self.steps = 0
         self.updates = 0
+        self.nan_count = 0  # optimizer steps skipped for a non-finite gradient
+        self.nan_streak = 0  # updates in a row that skipped one
         self._pending: tuple[Any, Any] | None = None
         self._last_next_obs: Any = None
+        # training acts use this perturbed copy of `net` when set (explore.param_noise)
+        self.behaviour_net: ActorCritic | None = None
 
     @classmethod
     def check_spaces(cls, obs_space, action_space) -> None:
@@ -117,7 +123,8 @@ class OnPolicyAgent:
         obs_in = self.normalize(obs, update=not deterministic)
         mask = self.action_mask(obs, from_info=not deterministic)  # eval infos are not seen
         if not self.recurrent:
-            result = self.net.act(obs_in, mask, deterministic)
+            net = self.net if deterministic or self.behaviour_net is None else self.behaviour_net
+            result = net.act(obs_in, mask, deterministic)
         elif deterministic:
             n = len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
             if self._eval_state is None or len(self._eval_state) != n:
@@ -170,7 +177,9 @@ class OnPolicyAgent:
             self.predict_values(self._last_next_obs, self._state), self.config.gamma,
             self.config.gae_lambda,
         )
+        skipped_before = self.nan_count
         metrics = self.learn()
+        self.nan_streak = self.nan_streak + 1 if self.nan_count > skipped_before else 0
         # a recurrent policy replays each rollout from the state it started in
         self.buffer.reset(self._state.numpy() if self.recurrent else None, self._starts > 0)
         self.updates += 1
@@ -201,8 +210,17 @@ class OnPolicyAgent:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         norm = self.clip_gradients()
-        self.optimizer.step()
+        if self.finite_step(norm):
+            self.optimizer.step()
         return norm
+
+    def finite_step(self, grad_norm: float) -> bool:
+        """False (and counted in optim/nan_count) when the gradient holds NaN/inf: the
+        optimizer step is skipped, so one bad batch cannot poison the weights."""
+        if math.isfinite(grad_norm):
+            return True
+        self.nan_count += 1
+        return False
 
     def clip_gradients(self) -> float:
         """Global-norm clipping; returns the norm before clipping (optim/grad_norm)."""
@@ -244,6 +262,12 @@ class OnPolicyAgent:
             "rng": self.rng.bit_generator.state,
             "steps": self.steps,
             "updates": self.updates,
+            "nan_count": self.nan_count,
+            # in-flight: a checkpoint between updates resumes mid-rollout exactly
+            "rollout": capture_object(self.buffer, "rollout") if self.buffer is not None else None,
+            "starts": self._starts.copy(),
+            "info_mask": None if self._info_mask is None else self._info_mask.copy(),
+            "gru_state": None if self._state is None else self._state.clone(),
         }
         if self.obs_rms is not None:
             state["obs_rms"] = self.obs_rms.state_dict()
@@ -256,6 +280,15 @@ class OnPolicyAgent:
         self.optimizer.load_state_dict(state["optimizer"])
         self.rng.bit_generator.state = state["rng"]
         self.steps, self.updates = int(state["steps"]), int(state["updates"])
+        self.nan_count = int(state.get("nan_count", 0))
+        if state.get("rollout") is not None and self.buffer is not None:
+            restore_object(self.buffer, state["rollout"])
+        if "starts" in state:
+            self._starts = np.asarray(state["starts"], dtype=np.float32).copy()
+            mask = state["info_mask"]
+            self._info_mask = None if mask is None else np.asarray(mask, dtype=bool).copy()
+            if state["gru_state"] is not None:
+                self._state = torch.as_tensor(state["gru_state"]).clone()
         if self.obs_rms is not None:
             self.obs_rms.load_state_dict(state["obs_rms"])
         if self.reward_norm is not None:

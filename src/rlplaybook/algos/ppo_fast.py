@@ -299,7 +299,8 @@ class FastPPOUpdate:
         max_norm = self.agent.config.max_grad_norm
         if max_norm > 0 and max_norm / (record.grad_norm + 1e-6) < 1.0:
             self.flat.grad.mul_(max_norm / (record.grad_norm + 1e-6))
-        self.adam.step()
+        if self.agent.finite_step(record.grad_norm):  # NaN/inf: skipped and counted
+            self.adam.step()
         return record
 
     # ---- PPO.learn ----------------------------------------------------------------------

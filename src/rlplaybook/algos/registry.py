@@ -19,6 +19,9 @@ ALGORITHMS: dict[str, str] = {
     "dqn": "rlplaybook.algos.dqn:DQN",
     "sac": "rlplaybook.algos.sac:SAC",
     "td3": "rlplaybook.algos.td3:TD3",
+    "mpc": "rlplaybook.model_based.mpc:MPC",
+    "mbpo": "rlplaybook.model_based.mbpo:MBPO",
+    "dreamer": "rlplaybook.model_based.dreamer:Dreamer",
 }
 
 

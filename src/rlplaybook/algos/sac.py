@@ -9,6 +9,14 @@ Per gradient step, on a replay batch:
 3. Temperature: minimise L(alpha) = E[-alpha (log pi(a|s) + H_target)], H_target = -|A|,
    alpha clamped to [alpha_min, alpha_max] (seed cookbook: "clamp alpha")
 4. Polyak-average the target critics with rate tau.
+
+SAC-Lagrangian (cost_critic=true, with the constraint's cost_limit): one more critic, a single
+Q_C(s, a) of the discounted cost c_t from info["cost"], trained on
+       y_C = c + gamma (1 - terminated) Q_C_target(s', a')
+(no entropy term: the cost is what the policy pays, not what it explores), and the actor loss
+becomes E[alpha log pi(a|s) - min_j Q_j(s, a) + lambda Q_C(s, a)], lambda from the constraint's
+multiplier (safe.lagrange). One critic, not twin: Q_C enters the loss with a plus sign, where
+the min of twins would be optimistic about the cost.
 """
 
 from __future__ import annotations
@@ -45,9 +53,13 @@ class SACConfig(OffPolicyConfig):
     alpha_min: float = param(1e-4, "lower clamp of alpha (against a frozen policy)", min=0.0)
     alpha_max: float = param(10.0, "upper clamp of alpha (against exploding noise)", min=0.0,
                              min_exclusive=True)
+    cost_critic: bool = param(False, "SAC-Lagrangian: a cost Q critic, actor loss + lambda Q_C (cost_limit)")
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.cost_critic and (self.n_step != 1 or self.her):
+            raise ConfigError(f"cost_critic=true needs one-step replay without HER (allowed: n_step=1, "
+                              f"her=false), got n_step={self.n_step}, her={self.her}")
         if not self.alpha_min <= self.alpha_init <= self.alpha_max:
             raise ConfigError(f"alpha_init {self.alpha_init} is outside [alpha_min {self.alpha_min}, "
                               f"alpha_max {self.alpha_max}]")
@@ -80,7 +92,10 @@ class SAC(OffPolicyAgent):
 
     def __init__(self, config: SACConfig, obs_space, action_space, n_envs: int, seed: int,
                  total_steps: int = 0) -> None:
-        super().__init__(config, obs_space, action_space, n_envs, seed, total_steps)
+        if config.cost_critic and self.name != "sac":
+            raise ConfigError(f"cost_critic=true is supported by sac, not {self.name}")
+        extras = {"cost": ((), np.float32)} if config.cost_critic else None  # c_t per transition
+        super().__init__(config, obs_space, action_space, n_envs, seed, total_steps, extras=extras)
         self.box = UnitBox(action_space)
         dim = action_space.shape[0]
         hidden, act = config.hidden_sizes, config.activation
@@ -97,6 +112,29 @@ class SAC(OffPolicyAgent):
         self.critic_optimizer = make_adam(self.critic, lr=config.lr)
         self.alpha_optimizer = make_adam(self.temperature, lr=config.lr)
         self.critic_target_params = FlatParameters(self.critic_target)
+        self.supports_cost = config.cost_critic
+        self.multiplier: Any = None  # the constraint's LagrangeMultiplier (bind_cost_multiplier)
+        self.cost_q = None
+        if config.cost_critic:
+            self.cost_q = TwinQ(obs_space, dim, hidden, act, members=1)
+            self.cost_q_target = TwinQ(obs_space, dim, hidden, act, members=1)
+            self.cost_q_target.load_state_dict(self.cost_q.state_dict())
+            self.cost_q_target.requires_grad_(False)
+            self.cost_q_optimizer = make_adam(self.cost_q, lr=config.lr)
+            self.cost_q_target_params = FlatParameters(self.cost_q_target)
+            self.checkpointed = (*self.checkpointed, "cost_q", "cost_q_target", "cost_q_optimizer")
+
+    def bind_cost_multiplier(self, multiplier: Any) -> None:
+        """The constraint's multiplier (None: lambda = 0), read by every actor step."""
+        self.multiplier = multiplier
+
+    def transition_extras(self, tr) -> dict[str, np.ndarray] | None:
+        if self.cost_q is None:
+            return super().transition_extras(tr)
+        if tr.cost is None:
+            raise ConfigError("cost_critic=true needs a cost limit (set cost_limit=D on an env reporting "
+                              "info['cost'])")
+        return {"cost": tr.cost}
 
     # ---- acting ---------------------------------------------------------------------
     @torch.no_grad()
@@ -128,6 +166,13 @@ class SAC(OffPolicyAgent):
         critic_losses = (batch.weights * td_error.pow(2)).mean(1)
         self.step_optimizer(self.critic_optimizer, critic_losses.sum())
         self.set_priorities(batch, td_error.detach().mean(0))
+        if self.cost_q is not None:  # y_C = c + gamma (1 - terminated) Q_C_target(s', a')
+            with torch.no_grad():
+                cost_target = batch.extras["cost"] + batch.discounts * self.cost_q_target(
+                    batch.next_obs, next_action)[0]
+            q_c = self.cost_q(batch.obs, batch.actions)[0]
+            cost_loss = (batch.weights * (q_c - cost_target).pow(2)).mean()
+            self.step_optimizer(self.cost_q_optimizer, cost_loss)
 
         dist = self.actor(batch.obs)
         action, log_prob = dist.rsample_with_log_prob()
@@ -135,6 +180,12 @@ class SAC(OffPolicyAgent):
         q_pi = self.critic(batch.obs, action).min(0).values
         self.critic.requires_grad_(True)
         actor_loss = (alpha * log_prob - q_pi).mean()  # KL to exp(Q / alpha), seed §SAC
+        if self.cost_q is not None:  # SAC-Lagrangian: + lambda Q_C(s, a)
+            lam = 0.0 if self.multiplier is None else float(self.multiplier.value)
+            self.cost_q.requires_grad_(False)
+            qc_pi = self.cost_q(batch.obs, action)[0]
+            self.cost_q.requires_grad_(True)
+            actor_loss = actor_loss + lam * qc_pi.mean()
         self.step_optimizer(self.actor_optimizer, actor_loss)
 
         if c.learn_alpha:  # L(alpha) = E[-alpha (log pi + H_target)], seed §SAC
@@ -144,10 +195,15 @@ class SAC(OffPolicyAgent):
                 self.log_alpha.clamp_(*self.log_alpha_range)
         if self.gradient_steps % c.target_update_interval == 0:
             polyak_update(self.critic_optimizer.flat, self.critic_target_params, c.tau)
+            if self.cost_q is not None:
+                polyak_update(self.cost_q_optimizer.flat, self.cost_q_target_params, c.tau)
         if not record:
             return {}
         with torch.no_grad():
+            cost_stats = {} if self.cost_q is None else {
+                "sac/cost_critic_loss": cost_loss.detach(), "sac/cost_q_mean": q_c.detach().mean()}
             return {
+                **cost_stats,
                 "sac/actor_loss": actor_loss.detach(),
                 "sac/critic1_loss": critic_losses[0].detach(),
                 "sac/critic2_loss": critic_losses[1].detach(),

@@ -109,7 +109,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
     def state_dict(self, include_contents: bool = False) -> dict[str, Any]:
         state = super().state_dict(include_contents)
         if include_contents:
-            state["contents"]["priorities"] = self.tree.leaves(np.arange(self.capacity))
+            state["contents"]["priorities"] = self.tree.leaves(np.arange(self.size))  # written slots
             state["contents"]["max_priority"] = self.max_priority
         return state
 

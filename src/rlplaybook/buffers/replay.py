@@ -231,11 +231,11 @@ class ReplayBuffer:
         (they can be gigabytes). Without contents a reloaded buffer starts empty."""
         state: dict[str, Any] = {"rng": self.rng.bit_generator.state, "capacity": self.capacity}
         if include_contents:
+            n = self.rows if self.full else self.pos  # only the rows written so far
             state["contents"] = {
                 "pos": self.pos, "full": self.full, "rows_written": self.rows_written,
-                "obs": self.obs, "next_obs": self.next_obs, "actions": self.actions,
-                "rewards": self.rewards, "terminated": self.terminated, "dones": self.dones,
-                "extras": self.extras,
+                **{name: _rows(getattr(self, name), n) for name in
+                   ("obs", "next_obs", "actions", "rewards", "terminated", "dones", "extras")},
             }
         return state
 
@@ -252,10 +252,19 @@ class ReplayBuffer:
             _copy_into(getattr(self, name), contents[name])
 
 
+def _rows(store, n: int):
+    """The first n rows (views; dicts per key)."""
+    if isinstance(store, dict):
+        return {k: _rows(v, n) for k, v in store.items()}
+    return store[:n]
+
+
 def _copy_into(target, source) -> None:
-    """Copy saved arrays (numpy or torch) into preallocated storage, keeping views valid."""
+    """Copy saved arrays (numpy or torch) into the first rows of preallocated storage,
+    keeping views valid (a checkpoint holds only the rows that were written)."""
     if isinstance(target, dict):
         for k in target:
             _copy_into(target[k], source[k])
         return
-    target[...] = np.asarray(source.numpy() if isinstance(source, torch.Tensor) else source)
+    source = np.asarray(source.numpy() if isinstance(source, torch.Tensor) else source)
+    target[:len(source)] = source

@@ -36,6 +36,8 @@ class RolloutBatch(NamedTuple):
     masks: torch.Tensor | None
     initial_state: torch.Tensor | None = None
     episode_starts: torch.Tensor | None = None
+    # [B, K] returns of the extra reward streams (`RolloutBuffer.add_streams`), else None
+    stream_returns: torch.Tensor | None = None
 
 
 def _alloc_obs(space: spaces.Space, lead: tuple[int, int]):
@@ -116,6 +118,51 @@ class RolloutBuffer:
         self.first_episode_starts = np.ones(n_envs, dtype=bool)
         self.pos = 0
         self.ready = False  # advantages computed for the current contents
+        self.stream_names: tuple[str, ...] = ()
+        self.stream_returns: np.ndarray | None = None
+
+    def add_streams(self, names: tuple[str, ...]) -> None:
+        """Extra reward streams with their own value heads (PPO's intrinsic and cost critics),
+        stored [T, N, K]. Their rewards are written per step (`add_stream_rewards`), their
+        values for the whole rollout at once (`compute_stream_returns`): the network does not
+        change during a rollout, so V_k(s_t) then equals its value at acting time."""
+        lead = (self.n_steps, self.n_envs, len(names))
+        self.stream_names = tuple(names)
+        self.stream_rewards = np.zeros(lead, dtype=np.float32)
+        self.stream_truncation_values = np.zeros(lead, dtype=np.float32)
+        self.stream_values = np.zeros(lead, dtype=np.float32)
+        self.stream_advantages = np.zeros(lead, dtype=np.float32)
+        self.stream_returns = np.zeros(lead, dtype=np.float32)
+
+    def add_stream_rewards(self, rewards, next_values_if_truncated=None) -> None:
+        """Rewards [N, K] of the step just `add`ed; V_k(final obs) [N, K] where it was truncated."""
+        t = self.pos - 1
+        self.stream_rewards[t] = rewards
+        if next_values_if_truncated is not None:
+            self.stream_truncation_values[t] = next_values_if_truncated
+
+    def compute_stream_returns(self, values, last_values, gammas, gae_lambda: float, episodic) -> None:
+        """GAE per extra stream k from V_k(s_t) [T, N, K] and V_k(s_T) [N, K].
+
+        An episodic stream (cost) bootstraps like the main one: V_k(final obs) on truncation,
+        nothing past termination. A non-episodic stream (RND's intrinsic return, Burda et al.
+        2018) never stops at an episode end: the env is treated as one continuing stream, so
+        the successor of a last step is the next episode's first observation."""
+        self.stream_values[:] = values
+        next_values = np.empty_like(self.stream_values)
+        next_values[:-1] = self.stream_values[1:]
+        next_values[-1] = last_values
+        no_end = np.zeros((self.n_steps, self.n_envs), dtype=bool)
+        for k in range(len(self.stream_names)):
+            if episodic[k]:
+                next_k = np.where(self.truncated, self.stream_truncation_values[..., k], next_values[..., k])
+                ends = (self.terminated, self.terminated | self.truncated)
+            else:
+                next_k, ends = next_values[..., k], (no_end, no_end)
+            adv, ret = gae(self.stream_rewards[..., k], self.stream_values[..., k], next_k, *ends,
+                           gammas[k], gae_lambda)
+            self.stream_advantages[..., k] = adv
+            self.stream_returns[..., k] = ret
 
     @property
     def full(self) -> bool:
@@ -215,6 +262,7 @@ class RolloutBuffer:
             "advantages": self.advantages,
             "returns": self.returns,
             "masks": self.action_masks,
+            "stream_returns": self.stream_returns,
         }
 
     def minibatches(self, batch_size: int, rng: np.random.Generator) -> Iterator[RolloutBatch]:

@@ -29,6 +29,13 @@ class Transition:
     terminated: np.ndarray
     truncated: np.ndarray
     infos: dict = field(default_factory=dict)
+    # Optional streams for agents that learn them apart from `reward` (None: not given).
+    # reward_int: the scaled intrinsic bonus, set by explore.wrapper.BonusAgent when the
+    # agent has `supports_intrinsic` (PPO int_value_head=true); `reward` is then extrinsic.
+    # cost: c_t from info["cost"], set by safe.wrapper.LagrangianAgent when the agent has
+    # `supports_cost` (PPO / SAC cost_critic=true); `reward` is then not penalised.
+    reward_int: np.ndarray | None = None
+    cost: np.ndarray | None = None
 
     @property
     def done(self) -> np.ndarray:

@@ -86,3 +86,26 @@ def n_step_return(rewards, terminated, dones, valid, gamma: float):
     last_terminated = np.asarray(terminated, dtype=bool)[np.arange(len(last)), last]
     discount = gamma ** steps_used * (1.0 - last_terminated)
     return returns, discount, last
+
+
+def lambda_returns(rewards, next_values, discounts, lam: float):
+    """TD(lambda) returns over a finite horizon (seed §Latent World Models, Dreamer):
+
+        G_t = r_t + d_t [(1 - lam) V(s_{t+1}) + lam G_{t+1}],   G_H = V(s_H)
+
+    the recursive form of G_t^lambda = (1 - lam) sum_{n>=1} lam^(n-1) G_t^(n), with the
+    weight of n-step returns past the horizon put on the longest one. `next_values[t]` is
+    V(s_{t+1}) and `discounts[t]` is gamma times the probability that the episode goes on
+    after step t. Arrays are time-major [H, ...]. Only arithmetic and indexing are used, so
+    torch tensors go through too and keep their graph (Dreamer's actor backpropagates
+    through these returns); anything else is converted to a float64 numpy array.
+    """
+    if not hasattr(rewards, "shape"):
+        rewards, next_values, discounts = (np.asarray(x, dtype=np.float64)
+                                           for x in (rewards, next_values, discounts))
+    out = rewards * 0.0  # same kind (numpy or torch), dtype and device as the rewards
+    running = next_values[-1]
+    for t in range(len(rewards) - 1, -1, -1):  # a recursion: each step needs the next
+        running = rewards[t] + discounts[t] * ((1.0 - lam) * next_values[t] + lam * running)
+        out[t] = running
+    return out

@@ -9,11 +9,14 @@ which silently broke bootstrapping in libraries that assumed the old behaviour.)
 
 from __future__ import annotations
 
+import multiprocessing
+import time
 from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 from gymnasium.vector import AutoresetMode
+from gymnasium.vector.async_vector_env import AsyncState
 
 from rlplaybook.core.errors import EnvError, unknown
 
@@ -21,6 +24,12 @@ OUR_ENVS = {
     "rlplaybook/GridWorld-v0": ("rlplaybook.envs.gridworld:GridWorldEnv", 200),
     "rlplaybook/Chain-v0": ("rlplaybook.envs.chain:ChainEnv", 200),
     "rlplaybook/BitFlip-v0": ("rlplaybook.envs.bitflip:BitFlipEnv", None),
+    "rlplaybook/DeepSea-v0": ("rlplaybook.envs.deepsea:DeepSeaEnv", None),
+    "rlplaybook/Hazard-v0": ("rlplaybook.envs.hazard:HazardEnv", 50),
+    "rlplaybook/PointHazard-v0": ("rlplaybook.envs.hazard:PointHazardEnv", 50),
+    "rlplaybook/PixelReach-v0": ("rlplaybook.envs.pixel_reach:PixelReachEnv", 50),
+    "rlplaybook/CartPoleParam-v0": ("rlplaybook.envs.cartpole_param:CartPoleParamEnv", 500),
+    "rlplaybook/PendulumParam-v0": ("rlplaybook.envs.pendulum_param:PendulumParamEnv", 200),
 }
 
 
@@ -68,12 +77,16 @@ def make_vec_env(
     default_time_limit: int | None = None,
     frame_stack: int = 1,
     wrap: Callable[[gym.Env, int], gym.Env] | None = None,
+    step_timeout: float | None = None,
 ) -> gym.vector.VectorEnv:
     """n_envs copies of env_id in one Sync- or AsyncVectorEnv with SAME_STEP autoreset.
 
     `default_time_limit` truncates episodes of envs that register no limit of their own
     (CliffWalking has none, so a greedy policy that walks in circles would never end).
-    `wrap(env, index)` wraps env number `index` (extensions: curricula, randomization)."""
+    `wrap(env, index)` wraps env number `index` (extensions: curricula, randomization).
+    Every sub-env sits in an `EnvSlot` (errors name the env index and step; plain-data
+    snapshots for exact resume); an async worker that dies or hangs past `step_timeout`
+    seconds stops the run with an EnvError instead of a hang."""
     check_env_id(env_id)
     if vectorization not in ("sync", "async"):
         raise EnvError(unknown("vectorization", vectorization, ["sync", "async"]))
@@ -82,9 +95,86 @@ def make_vec_env(
         limit["max_episode_steps"] = default_time_limit
     def build(index: int) -> gym.Env:
         env = make_env(env_id, env_kwargs, frame_stack, **limit)
-        return wrap(env, index) if wrap is not None else env
+        return EnvSlot(wrap(env, index) if wrap is not None else env, index, env_id)
 
     build(0).close()  # fail here, not in a worker
     fns = [lambda i=i: build(i) for i in range(n_envs)]
-    cls = gym.vector.SyncVectorEnv if vectorization == "sync" else gym.vector.AsyncVectorEnv
-    return cls(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+    if vectorization == "sync":
+        return gym.vector.SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+    return GuardedAsyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP, step_timeout=step_timeout)
+
+
+class EnvSlot(gym.Wrapper):
+    """The outermost wrapper of sub-env `index`: an exception inside the env comes out as an
+    EnvError naming the env, its index, its step count and the original error (in an async
+    worker too, since the worker re-raises it in the main process), and the env's state can
+    be captured and restored as plain data (`envs.call("snapshot")`)."""
+
+    def __init__(self, env: gym.Env, index: int, env_id: str) -> None:
+        super().__init__(env)
+        self.index, self.env_id = index, env_id
+        self.env_steps = 0  # steps of this env since it was built
+
+    def step(self, action):
+        self.env_steps += 1
+        try:
+            return self.env.step(action)
+        except EnvError:
+            raise
+        except Exception as exc:
+            raise EnvError(f"env {self.index} ({self.env_id}) failed in step {self.env_steps}: "
+                           f"{type(exc).__name__}: {exc}") from exc
+
+    def reset(self, **kwargs):
+        try:
+            return self.env.reset(**kwargs)
+        except EnvError:
+            raise
+        except Exception as exc:
+            raise EnvError(f"env {self.index} ({self.env_id}) failed in reset after step "
+                           f"{self.env_steps}: {type(exc).__name__}: {exc}") from exc
+
+    def snapshot(self) -> dict[str, Any]:
+        """{"state": plain-data snapshot} or {"refused": why it cannot be captured}."""
+        from rlplaybook.envs.snapshot import Uncapturable, capture_env
+
+        try:
+            return {"state": capture_env(self)}
+        except Uncapturable as exc:
+            return {"refused": f"env {self.index} ({self.env_id}): {exc}"}
+
+    def restore_snapshot(self, snapshots: list[dict[str, Any]]) -> None:
+        from rlplaybook.envs.snapshot import restore_env
+
+        restore_env(self, snapshots[self.index])
+
+
+class GuardedAsyncVectorEnv(gym.vector.AsyncVectorEnv):
+    """AsyncVectorEnv whose `step` waits at most `step_timeout` seconds and turns a dead or
+    hung worker into an EnvError naming it (gymnasium would block forever on a hung one and
+    raise a bare EOFError on a dead one)."""
+
+    def __init__(self, *args, step_timeout: float | None = None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.step_timeout = step_timeout
+        self.vector_steps = 0
+
+    def step(self, actions):
+        self.vector_steps += 1
+        try:
+            self.step_async(actions)
+            return self.step_wait(timeout=self.step_timeout)
+        except (EOFError, ConnectionError, multiprocessing.TimeoutError) as exc:
+            deadline = time.monotonic() + 2.0  # a closed pipe can be seen before the exit is
+            while not isinstance(exc, multiprocessing.TimeoutError) and time.monotonic() < deadline:
+                if any(not p.is_alive() for p in self.processes):
+                    break
+                time.sleep(0.01)
+            dead = [f"env {i} (exit code {p.exitcode})" for i, p in enumerate(self.processes)
+                    if not p.is_alive()]
+            self._state = AsyncState.DEFAULT  # nothing left to wait for: close terminates
+            self.close(terminate=True)
+            what = (f"worker process died: {', '.join(dead)}" if dead else
+                    f"no answer within step_timeout={self.step_timeout}s ({type(exc).__name__})")
+            raise EnvError(f"async vector env step {self.vector_steps}: {what}; the run stops "
+                           f"(resume it from its last checkpoint)") from None

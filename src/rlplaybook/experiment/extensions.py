@@ -26,7 +26,15 @@ if TYPE_CHECKING:
     from rlplaybook.experiment.callbacks import Callback
 
 # section name -> "module:ExtensionClass"; order = order the hooks apply (first wraps first)
-EXTENSIONS: dict[str, str] = {}
+EXTENSIONS: dict[str, str] = {
+    "shaping": "rlplaybook.shaping.extension:ShapingExtension",
+    "curriculum": "rlplaybook.curriculum.extension:CurriculumExtension",
+    "randomization": "rlplaybook.randomization.extension:RandomizationExtension",
+    "bonus": "rlplaybook.explore.extension:BonusExtension",
+    "constraint": "rlplaybook.safe.extension:ConstraintExtension",
+    "tracking": "rlplaybook.experiment.platform:TrackingExtension",
+    "alerts": "rlplaybook.experiment.platform:AlertsExtension",
+}
 
 
 class Extension:
@@ -52,6 +60,10 @@ class Extension:
 
     def backends(self, run_dir: str) -> list[Any]:
         return []
+
+    def summary(self) -> dict[str, Any]:
+        """Entries this extension adds to the run's summary.json (e.g. alert counts)."""
+        return {}
 
 
 def extension_classes() -> dict[str, type[Extension]]:

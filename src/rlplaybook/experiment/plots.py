@@ -89,3 +89,77 @@ def plot_runs(
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
+
+
+def plot_playbook_curves(run_dir: str, out: str, bins: int = 10) -> str:
+    """The seed's three curves for shaping / curriculum / randomization from one run:
+    (i) success rate against difficulty (curriculum windows, binned mean over scatter),
+    (ii) greedy return under the training vs held-out randomizations against steps,
+    (iii) the share of the reward that is shaping (and alpha) against steps.
+    A panel without its metrics says so; a run with none of them is a ConfigError."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = read_metrics(run_dir)
+    pairs = np.array([(r["curriculum/difficulty"], r["curriculum/success_rate"]) for r in rows
+                      if "curriculum/difficulty" in r and "curriculum/success_rate" in r])
+    panels = {
+        "curriculum": pairs.size > 0,
+        "randomization": any("eval_heldout/return_mean" in r for r in rows),
+        "shaping": any("shaping/shaped_share" in r for r in rows),
+    }
+    if not any(panels.values()):
+        raise ConfigError(f"{run_dir!r} has no curriculum/, eval_heldout/ or shaping/ metrics: run with "
+                          "curriculum=..., randomize_heldout=... or shaping=... to draw these curves")
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    ax = axes[0]
+    if panels["curriculum"]:
+        order = np.linspace(0, 1, len(pairs))
+        ax.scatter(pairs[:, 0], pairs[:, 1], c=order, cmap="viridis", s=12, alpha=0.7,
+                   label="windows (dark = early)")
+        edges = np.linspace(0.0, 1.0, bins + 1)
+        which = np.clip(np.digitize(pairs[:, 0], edges) - 1, 0, bins - 1)
+        centers = [(edges[b] + edges[b + 1]) / 2 for b in range(bins) if (which == b).any()]
+        means = [pairs[which == b, 1].mean() for b in range(bins) if (which == b).any()]
+        ax.plot(centers, means, color="tab:red", marker="o", linewidth=1.6, label="binned mean")
+        ax.set_xlim(-0.02, 1.02)
+        ax.set_ylim(-0.02, 1.02)
+        ax.legend(loc="best", fontsize=8)
+    ax.set_xlabel("difficulty d")
+    ax.set_ylabel("success rate")
+    ax.set_title("(i) success vs difficulty" + ("" if panels["curriculum"] else ": no curriculum metrics"))
+    ax = axes[1]
+    for key, label, color in (("eval/return_mean", "train randomizations", "tab:blue"),
+                              ("eval_heldout/return_mean", "held-out randomizations", "tab:orange")):
+        xs, ys = curve(rows, key, "steps")
+        if xs.size:
+            ax.plot(xs, ys, marker="o", markersize=3, color=color, label=label)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("greedy return")
+    ax.set_title("(ii) train vs held-out return"
+                 + ("" if panels["randomization"] else ": no held-out metrics"))
+    if panels["randomization"]:
+        ax.legend(loc="best", fontsize=8)
+    ax = axes[2]
+    xs, ys = curve(rows, "shaping/shaped_share", "steps")
+    if xs.size:
+        ax.plot(xs, ys, color="tab:green", label="shaped share |F| / (|F| + |r|)")
+        ax.plot(xs, 1 - ys, color="tab:gray", label="true share")
+        ax_x, alpha = curve(rows, "shaping/alpha", "steps")
+        ax.plot(ax_x, alpha / max(alpha.max(), 1e-12), color="tab:green", linestyle="--",
+                label="alpha / alpha_0")
+        ax.set_ylim(-0.02, 1.02)
+        ax.legend(loc="best", fontsize=8)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("share of the reward")
+    ax.set_title("(iii) shaped vs true reward" + ("" if panels["shaping"] else ": no shaping metrics"))
+    for a in axes:
+        a.grid(alpha=0.3)
+    fig.suptitle(os.path.basename(os.path.normpath(run_dir)))
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

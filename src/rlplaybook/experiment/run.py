@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import re
 import shutil
 import time
@@ -142,7 +143,7 @@ def env_wrap(spec: RunSpec, training: bool, extensions: Sequence[Any] | None = N
 def make_train_envs(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
     return make_vec_env(spec.env, spec.trainer.n_envs, spec.trainer.env_kwargs,
                         spec.trainer.vectorization, frame_stack=spec.trainer.frame_stack,
-                        wrap=env_wrap(spec, True, extensions))
+                        wrap=env_wrap(spec, True, extensions), step_timeout=spec.trainer.step_timeout)
 
 
 def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
@@ -160,6 +161,7 @@ def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
         torch.set_num_threads(spec.trainer.torch_threads)
         torch.manual_seed(spec.trainer.seed)
         np.random.seed(spec.trainer.seed % 2**32)
+        random.seed(spec.trainer.seed)  # checkpointed with the others, so resume is exact
         agent = cls(spec.agent, probe.observation_space, probe.action_space,
                     spec.trainer.n_envs, spec.trainer.seed, total_steps=spec.trainer.total_steps)
         if hasattr(agent, "bind_env"):  # HER relabels with the env's own compute_reward
@@ -267,8 +269,20 @@ def _run(spec, agent, envs, logger, run_dir, callbacks, extensions,
     finally:
         envs.close()
         logger.close()
+    for ext in extensions:
+        summary.update(ext.summary())
+    summary["memory/peak_rss_mb"] = peak_rss_mb()
     atomic_write_text(os.path.join(run_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far (ru_maxrss: KiB on Linux, bytes on macOS)."""
+    import resource
+    import sys
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return round(peak / (2**20 if sys.platform == "darwin" else 2**10), 1)
 
 
 def _check_compatible(ckpt: Mapping[str, Any], spec: RunSpec) -> None:
@@ -276,7 +290,8 @@ def _check_compatible(ckpt: Mapping[str, Any], spec: RunSpec) -> None:
         raise CheckpointError(f"checkpoint was trained on env {ckpt.get('env')!r}, not {spec.env!r}")
     expected = spaces_signature(spec)
     if ckpt.get("spaces") != expected:
-        raise CheckpointError(f"checkpoint spaces {ckpt.get('spaces')} do not match the env's {expected}")
+        message = f"checkpoint spaces {ckpt.get('spaces')} do not match the env's {expected}"
+        raise CheckpointError(" ".join(message.split()))  # array reprs wrap: keep one line
 
 
 def _truncate_metrics(path: str, steps: int) -> None:

@@ -8,6 +8,8 @@ env-step boundaries. Algorithms never write any of this themselves.
 from __future__ import annotations
 
 import os
+import random
+import sys
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -19,13 +21,23 @@ import torch
 
 from rlplaybook.core.agent import Agent, Transition
 from rlplaybook.core.config import param
+from rlplaybook.core.errors import EnvError
 from rlplaybook.experiment.callbacks import Callback
 from rlplaybook.experiment.checkpoint import (
     checkpoint_files,
+    load_checkpoint,
     save_checkpoint,
     step_checkpoint_name,
 )
 from rlplaybook.experiment.evaluation import eval_seed, evaluate
+from rlplaybook.experiment.guards import (
+    NonFiniteError,
+    StopSignals,
+    finite_checker,
+    innermost,
+    scale_learning_rates,
+    zero_non_finite,
+)
 from rlplaybook.track.logger import Logger
 from rlplaybook.track.progress import Progress
 
@@ -49,6 +61,14 @@ class TrainerConfig:
     tensorboard: bool = param(True, "also write TensorBoard event files to tb/")
     progress: Literal["auto", "on", "off"] = param("auto", "live progress bar (auto: on a tty)")
     torch_threads: int = param(1, "torch intra-op threads (1 is fastest for small nets)", min=1)
+    step_timeout: float = param(300.0, "seconds an async env worker may take for one step before "
+                                "the run stops with an error", min=0.0, min_exclusive=True)
+    nan_patience: int = param(5, "non-finite env steps or skipped updates in a row before rolling "
+                              "back to the last checkpoint", min=1)
+    nan_lr_factor: float = param(0.5, "learning rates are multiplied by this on each rollback",
+                                 min=0.0, max=1.0, min_exclusive=True)
+    nan_rollbacks: int = param(1, "rollbacks allowed before a non-finite run stops with an error",
+                               min=0)
 
 
 class Trainer:
@@ -83,6 +103,14 @@ class Trainer:
         self.wall_offset = 0.0  # wall-clock of earlier sessions when resumed
         self._diagnostics: dict[str, float] = {}
         self._start = time.perf_counter()
+        # in-flight state: the current observation and episode accumulators (checkpointed)
+        self._obs: Any = None
+        self._ep_return = np.zeros(self.n_envs, dtype=np.float64)
+        self._ep_length = np.zeros(self.n_envs, dtype=np.int64)
+        self._env_state: dict[str, Any] | None = None  # loaded, applied when training starts
+        self.env_nan_count = 0  # env steps with NaN/inf rewards or observations
+        self.rollbacks = 0
+        self.interrupted: str | None = None
 
     # ---- the loop -------------------------------------------------------------------
     def train(self) -> dict[str, Any]:
@@ -97,44 +125,131 @@ class Trainer:
         next_event = self._next_event()
         episode_cbs = [cb for cb in self.callbacks
                        if type(cb).on_episodes is not Callback.on_episodes]
-
-        obs, _ = envs.reset(seed=cfg.seed + self.steps)
-        ep_return = np.zeros(self.n_envs, dtype=np.float64)
-        ep_length = np.zeros(self.n_envs, dtype=np.int64)
-        while self.steps < cfg.total_steps and self.stop_reason is None:
-            action = agent.act(obs)
-            next_obs, reward, terminated, truncated, info = envs.step(action)
-            done = terminated | truncated
-            any_done = done.any()
-            real_next = _with_final_obs(next_obs, info, done) if any_done else next_obs
-            agent.observe(Transition(obs, action, reward, real_next, terminated, truncated, info))
-            ep_return += reward
-            ep_length += 1
-            self.steps += self.n_envs
-            if any_done:
-                for i in np.flatnonzero(done):
-                    self._episode_done(float(ep_return[i]), int(ep_length[i]), per_episode)
-                for cb in episode_cbs:
-                    cb.on_episodes(self, done, info, ep_return[done], ep_length[done])
-                ep_return[done] = 0.0
-                ep_length[done] = 0
-                progress.update(self.steps, self.recent_returns[-1])
-            metrics = agent.update()
-            if metrics is not None:
-                if per_episode:  # tabular: diagnostics ride along with the next episode line
-                    self._diagnostics = metrics
-                else:
-                    self._log_update(metrics)
-                    progress.update(self.steps)
-            obs = next_obs
-            if self.steps >= next_event:
-                for cb in self.callbacks:
-                    cb.on_steps(self)
-                next_event = self._next_event()
+        obs_ok = finite_checker(envs.single_observation_space)
+        self._start_envs()
+        obs, ep_return, ep_length = self._obs, self._ep_return, self._ep_length
+        bad_env_steps = 0  # in a row
+        with StopSignals(self._on_signal):
+            while self.steps < cfg.total_steps and self.stop_reason is None:
+                action = agent.act(obs)
+                try:
+                    next_obs, reward, terminated, truncated, info = envs.step(action)
+                except EnvError as exc:
+                    raise EnvError(f"{exc} (trainer step {self.steps})") from exc.__cause__
+                done = terminated | truncated
+                any_done = done.any()
+                real_next = _with_final_obs(next_obs, info, done) if any_done else next_obs
+                self.steps += self.n_envs
+                if np.isfinite(reward).all() and (obs_ok is None or obs_ok(real_next)):
+                    bad_env_steps = 0
+                    agent.observe(Transition(obs, action, reward, real_next, terminated, truncated,
+                                             info))
+                else:  # not shown to the agent; zeroed so acting can go on
+                    bad_env_steps += 1
+                    self.env_nan_count += 1
+                    reward = np.nan_to_num(reward, nan=0.0, posinf=0.0, neginf=0.0)
+                    next_obs = zero_non_finite(next_obs)
+                ep_return += reward
+                ep_length += 1
+                if any_done:
+                    for i in np.flatnonzero(done):
+                        self._episode_done(float(ep_return[i]), int(ep_length[i]), per_episode)
+                    for cb in episode_cbs:
+                        cb.on_episodes(self, done, info, ep_return[done], ep_length[done])
+                    ep_return[done] = 0.0
+                    ep_length[done] = 0
+                    progress.update(self.steps, self.recent_returns[-1])
+                metrics = agent.update() if bad_env_steps == 0 else None
+                if metrics is not None:
+                    if per_episode:  # tabular: diagnostics ride along with the next episode line
+                        self._diagnostics = metrics
+                    else:
+                        self._log_update(metrics)
+                        progress.update(self.steps)
+                obs = next_obs
+                if bad_env_steps >= cfg.nan_patience or getattr(agent, "nan_streak", 0) >= cfg.nan_patience:
+                    self._roll_back(bad_env_steps)
+                    obs, ep_return, ep_length = self._obs, self._ep_return, self._ep_length
+                    bad_env_steps = 0
+                    for cb in self.callbacks:
+                        cb.on_start(self)
+                    next_event = self._next_event()
+                    continue
+                if self.steps >= next_event:
+                    self._obs = obs  # what a checkpoint taken now must resume from
+                    for cb in self.callbacks:
+                        cb.on_steps(self)
+                    next_event = self._next_event()
+            self._obs = obs
         progress.close()
+        if self.interrupted:
+            path = self.save_checkpoint()
+            where = f"checkpoint {path}" if path else "no run directory, so no checkpoint"
+            self.stop_reason = f"interrupted by {self.interrupted} at step {self.steps}"
+            print(f"rlplaybook: {self.stop_reason}; wrote {where}"
+                  + (f"; resume with: rlplaybook train --resume {self.run_dir}" if path else ""),
+                  file=sys.stderr, flush=True)
+            return self.summary()
         for cb in self.callbacks:
             cb.on_end(self)
         return self.summary()
+
+    def _on_signal(self, name: str) -> None:
+        self.interrupted = name
+        self.stop_reason = self.stop_reason or f"interrupted by {name}"
+
+    def _start_envs(self) -> None:
+        """Reset the envs; a resumed or rolled-back run then puts back each env's saved
+        state and the observation it was about to act on."""
+        obs, _ = self.envs.reset(seed=self.config.seed + self.steps)
+        state, self._env_state = self._env_state, None
+        if state is not None and state.get("snapshots") is not None:
+            self.envs.call("restore_snapshot", state["snapshots"])
+            self._obs = _to_numpy(state["obs"])
+            self._ep_return[:] = np.asarray(state["ep_return"])
+            self._ep_length[:] = np.asarray(state["ep_length"])
+            return
+        if state is not None:
+            print(f"rlplaybook: approximate resume, envs restarted with new seeds: "
+                  f"{state.get('refused')}", file=sys.stderr, flush=True)
+        self._obs = obs
+        self._ep_return[:] = 0.0
+        self._ep_length[:] = 0
+
+    def _roll_back(self, bad_env_steps: int) -> None:
+        cfg = self.config
+        what = (f"{bad_env_steps} env steps in a row with NaN/inf rewards or observations"
+                if bad_env_steps >= cfg.nan_patience else
+                f"{self.agent.nan_streak} updates in a row with NaN/inf gradients")
+        if self.rollbacks >= cfg.nan_rollbacks:
+            raise NonFiniteError(f"{what} at step {self.steps}, after {self.rollbacks} rollback(s) "
+                                 f"with learning rates x{cfg.nan_lr_factor:g}; stopping (allowed: "
+                                 f"nan_rollbacks={cfg.nan_rollbacks})")
+        folder = os.path.join(self.run_dir, "checkpoints") if self.run_dir else ""
+        files = checkpoint_files(folder) if folder else []
+        if not files:
+            raise NonFiniteError(f"{what} at step {self.steps} and no step checkpoint to roll back "
+                                 f"to (set checkpoint_every); stopping")
+        ckpt = load_checkpoint(files[-1])
+        nan_total = self.nan_count()
+        self.agent.load_state_dict(ckpt["agent"])
+        self.load_state_dict(ckpt["trainer"])
+        self.rollbacks += 1
+        inner = innermost(self.agent)
+        if hasattr(inner, "nan_streak"):
+            inner.nan_streak = 0  # a fresh start from the checkpoint
+        changed = scale_learning_rates(self.agent, cfg.nan_lr_factor)
+        self.env_nan_count = nan_total - getattr(self.agent, "nan_count", 0)
+        self._start_envs()
+        self.logger.log({"optim/nan_count": self.nan_count(), "optim/rollbacks": self.rollbacks,
+                         "optim/lr_factor": cfg.nan_lr_factor ** self.rollbacks}, self.steps)
+        print(f"rlplaybook: {what}; rolled back to {os.path.basename(files[-1])} (step {self.steps}) "
+              f"with learning rates x{cfg.nan_lr_factor:g} ({', '.join(changed) or 'none found'})",
+              file=sys.stderr, flush=True)
+
+    def nan_count(self) -> int:
+        """optim/nan_count: skipped env steps plus skipped optimizer steps."""
+        return self.env_nan_count + int(getattr(self.agent, "nan_count", 0))
 
     # ---- bookkeeping ----------------------------------------------------------------
     def _episode_done(self, ret: float, length: int, per_episode: bool) -> None:
@@ -164,8 +279,8 @@ class Trainer:
         return (self.steps - self._steps_at_start) / elapsed if elapsed > 0 else 0.0
 
     def _log_update(self, metrics: dict[str, float]) -> None:
-        row = {**metrics, **self.episode_stats(), "time/fps": self.fps(),
-               "time/wall_clock": self.wall_clock()}
+        row = {**metrics, **self.episode_stats(), "optim/nan_count": self.nan_count(),
+               "time/fps": self.fps(), "time/wall_clock": self.wall_clock()}
         self.logger.log(row, self.steps)
 
     def _next_event(self) -> int:
@@ -189,22 +304,49 @@ class Trainer:
         return result
 
     def state_dict(self) -> dict[str, Any]:
-        return {
+        """Counters, every global RNG, and the envs' exact state (plain-data snapshots of
+        each sub-env, the observation being acted on, the episode accumulators)."""
+        state = {
             "steps": self.steps,
             "episodes": self.episodes,
             "recent_returns": list(self.recent_returns),
             "recent_lengths": list(self.recent_lengths),
             "wall_clock": self.wall_clock(),
             "torch_rng": torch.get_rng_state(),
+            "numpy_rng": _numpy_global_state(),
+            "python_rng": random.getstate(),
+            "diagnostics": dict(self._diagnostics),
+            "env_nan_count": self.env_nan_count,
+            "env": self._env_snapshot(),
         }
+        return state
+
+    def _env_snapshot(self) -> dict[str, Any]:
+        if self._obs is None:
+            return {"snapshots": None, "refused": "the envs were never started"}
+        snaps = list(self.envs.call("snapshot")) if hasattr(self.envs, "call") else []
+        refused = [s["refused"] for s in snaps if "refused" in s]
+        if refused or len(snaps) != self.n_envs:
+            return {"snapshots": None, "refused": "; ".join(refused) or "not an EnvSlot vector env"}
+        return {"snapshots": [s["state"] for s in snaps], "obs": self._obs,
+                "ep_return": self._ep_return.copy(), "ep_length": self._ep_length.copy()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.steps = int(state["steps"])
         self.episodes = int(state["episodes"])
+        self.recent_returns.clear()
+        self.recent_lengths.clear()
         self.recent_returns.extend(float(x) for x in state["recent_returns"])
         self.recent_lengths.extend(int(x) for x in state["recent_lengths"])
         self.wall_offset = float(state["wall_clock"])
         torch.set_rng_state(state["torch_rng"])
+        if "numpy_rng" in state:
+            np.random.set_state(_numpy_global_from(state["numpy_rng"]))
+        if "python_rng" in state:
+            random.setstate(_python_rng_from(state["python_rng"]))
+        self._diagnostics = dict(state.get("diagnostics", {}))
+        self.env_nan_count = int(state.get("env_nan_count", 0))
+        self._env_state = state.get("env", {"snapshots": None, "refused": "an older checkpoint"})
 
     def save_checkpoint(self, final: bool = False) -> str | None:
         if self.run_dir is None:
@@ -256,3 +398,27 @@ def _with_final_obs(next_obs: Any, info: dict, done: np.ndarray) -> Any:
         out[i] = final[i]
     return out
 
+
+
+def _to_numpy(obs: Any) -> Any:
+    if isinstance(obs, dict):
+        return {k: _to_numpy(v) for k, v in obs.items()}
+    return obs.numpy().copy() if isinstance(obs, torch.Tensor) else np.array(obs)
+
+
+def _numpy_global_state() -> dict[str, Any]:
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    return {"name": name, "keys": keys, "pos": int(pos), "has_gauss": int(has_gauss),
+            "cached_gaussian": float(cached)}
+
+
+def _numpy_global_from(state: dict[str, Any]) -> tuple:
+    keys = state["keys"]
+    keys = keys.numpy() if isinstance(keys, torch.Tensor) else np.asarray(keys)
+    return (str(state["name"]), keys.astype(np.uint32), int(state["pos"]), int(state["has_gauss"]),
+            float(state["cached_gaussian"]))
+
+
+def _python_rng_from(state: Any) -> tuple:
+    version, internal, gauss = state
+    return int(version), tuple(int(x) for x in internal), gauss

@@ -1,0 +1,1 @@
+"""Curricula: difficulty-parameterized envs (`wrappers`), schedulers, the `curriculum` extension."""

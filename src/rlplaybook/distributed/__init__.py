@@ -1,0 +1,1 @@
+"""Distributed rollouts on Ray: env-runner actors feeding one learner (see rollouts.py)."""

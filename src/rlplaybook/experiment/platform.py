@@ -1,0 +1,79 @@
+"""The experiment platform's extensions: trackers (TensorBoard layouts, MLflow, W&B) and alerts.
+
+Both only add Logger backends (`backends(run_dir)`), so they work with every algorithm and
+cost a plain run nothing beyond the rules' dictionary look-ups per logged update.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from rlplaybook.core.config import param
+from rlplaybook.experiment.extensions import Extension
+from rlplaybook.track.alerts import AlertsBackend, AlertsConfig, build_rules
+
+
+@dataclass
+class TrackingConfig:
+    tb_layouts: Literal["auto", "ppo", "sac", "model_based", "all", "off"] = param(
+        "auto", "TensorBoard custom-scalar dashboards in tb/ (auto: the algorithm family's)")
+    mlflow: bool = param(False, "also log to MLflow")
+    mlflow_uri: str = param("", "MLflow tracking URI (empty: SQLite store RUN_DIR/mlflow.db)")
+    mlflow_experiment: str = param("rlplaybook", "MLflow experiment name")
+    wandb: bool = param(False, "also log to Weights & Biases")
+    wandb_mode: Literal["offline", "online"] = param("offline", "W&B mode (offline: RUN_DIR/wandb/)")
+    wandb_project: str = param("rlplaybook", "W&B project")
+    wandb_entity: str = param("", "W&B entity (team or user; empty: your default)")
+
+
+class TrackingExtension(Extension):
+    key = "tracking"
+    Config = TrackingConfig
+
+    @classmethod
+    def enabled(cls, config: TrackingConfig) -> bool:
+        return config.tb_layouts != "off" or config.mlflow or config.wandb
+
+    def backends(self, run_dir: str) -> list[Any]:
+        cfg, spec = self.config, self.spec
+        config = spec.to_dict()
+        out: list[Any] = []
+        if cfg.tb_layouts != "off" and spec.trainer.tensorboard:
+            from rlplaybook.track.layouts import LayoutWriter, layouts_for
+
+            out.append(LayoutWriter(os.path.join(run_dir, "tb"), layouts_for(spec.algo, cfg.tb_layouts),
+                                    config))
+        if cfg.mlflow:
+            from rlplaybook.track.trackers import MLflowBackend
+
+            out.append(MLflowBackend(run_dir, config, cfg.mlflow_uri, cfg.mlflow_experiment))
+        if cfg.wandb:
+            from rlplaybook.track.trackers import WandbBackend
+
+            out.append(WandbBackend(run_dir, config, cfg.wandb_project, cfg.wandb_mode,
+                                    cfg.wandb_entity or None))
+        return out
+
+
+class AlertsExtension(Extension):
+    key = "alerts"
+    Config = AlertsConfig
+
+    @classmethod
+    def enabled(cls, config: AlertsConfig) -> bool:
+        return config.alerts
+
+    def __init__(self, config: AlertsConfig, spec: Any) -> None:
+        super().__init__(config, spec)
+        self.backend: AlertsBackend | None = None
+
+    def backends(self, run_dir: str) -> list[Any]:
+        print_fn = None if self.config.alert_print else (lambda line: None)
+        self.backend = AlertsBackend(build_rules(self.config, self.spec.trainer.total_steps), run_dir,
+                                     print_fn)
+        return [self.backend]
+
+    def summary(self) -> dict[str, Any]:
+        return self.backend.summary() if self.backend is not None else {}

@@ -1,0 +1,1 @@
+"""Model-based RL: probabilistic dynamics ensembles, shooting planners, MPC and MBPO."""

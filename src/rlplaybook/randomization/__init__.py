@@ -1,0 +1,1 @@
+"""Domain randomization: parameter spaces, the randomizing env wrapper, ADR, the extension."""

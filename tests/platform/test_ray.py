@@ -1,0 +1,105 @@
+"""A 5-seed sweep from the CLI on a local Ray cluster (started once for this module)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from rlplaybook import cli
+
+ray = pytest.importorskip("ray")
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    from rlplaybook.experiment.sweep import ray_init
+
+    ray_init(None, num_cpus=2)
+    yield
+    ray.shutdown()
+
+
+@pytest.mark.slow
+def test_ray_sweep_five_seeds_then_skip(tmp_path, capsys, local_ray):
+    sweep_dir = str(tmp_path / "sw")
+    args = ["sweep", "random", "--env", "CartPole-v1", "--steps", "300", "--seeds", "5",
+            "--backend", "ray", "--set", "eval_episodes=2", "--set", "tensorboard=false",
+            "--sweep-dir", sweep_dir, "--grid", "env_kwargs={},{bogus: 1}"]
+    assert cli.main(args) == 1
+    out = capsys.readouterr().out
+    m = json.load(open(os.path.join(sweep_dir, "sweep.json")))
+    assert m["backend"] == "ray"
+    done = [t for t in m["trials"] if t["status"] == "done"]
+    failed = [t for t in m["trials"] if t["status"] == "failed"]
+    assert sorted(t["seed"] for t in done) == [0, 1, 2, 3, 4] and len(failed) == 5
+    assert all("bogus" in t["error"] for t in failed) and "5 done, 5 failed" in out
+    for t in done:
+        summary = json.load(open(os.path.join(sweep_dir, t["run_dir"], "summary.json")))
+        assert summary["time/steps"] == 300 and summary["eval/episodes"] == 2
+    assert ray.is_initialized()  # the CLI reused the module's cluster rather than starting one
+    assert cli.main(args) == 1
+    m2 = json.load(open(os.path.join(sweep_dir, "sweep.json")))
+    assert sorted(t["status"] for t in m2["trials"]) == ["failed"] * 5 + ["skipped"] * 5
+
+
+@pytest.mark.slow
+def test_distributed_ppo_learns_cartpole(tmp_path, capsys, local_ray):
+    """`train --ray-workers 2`: 2 Ray runners x 4 envs (the preset's n_envs=8) feed one PPO
+    learner: greedy return >= 195 after 20k env steps (the CartPole preset; single-process
+    PPO reaches ~500 by 30k)."""
+    run_dir = str(tmp_path / "d")
+    assert cli.main(["train", "ppo", "--env", "CartPole-v1", "--steps", "20000", "--ray-workers", "2",
+                     "--set", "tensorboard=false", "--set", "eval_episodes=5", "--run-dir", run_dir,
+                     "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["time/steps"] >= 20_000 and summary["distributed/workers"] == 2
+    assert summary["distributed/envs_per_worker"] == 4
+    assert summary["eval/return_mean"] >= 195
+    assert "alerts/count" in summary and summary["memory/peak_rss_mb"] > 0
+    rows = [json.loads(x) for x in open(os.path.join(run_dir, "metrics.jsonl"))]
+    assert any("ppo/approx_kl" in r for r in rows)
+    # an ordinary run directory: eval reloads the learner's weights and reproduces the score
+    from rlplaybook.experiment.run import evaluate_run
+
+    again = evaluate_run(run_dir, episodes=5)
+    assert again["eval/return_mean"] == pytest.approx(summary["eval/return_mean"])
+
+
+@pytest.mark.slow
+def test_distributed_dqn_collection(tmp_path, capsys, local_ray):
+    """Off-policy collection: 2 Ray runners x 2 envs feed one DQN learner's replay (the
+    CartPole preset, 6k steps): every collected step reaches the replay, the learner trains,
+    and the greedy return is well above a random policy's ~22 (measured: 150.1)."""
+    run_dir = str(tmp_path / "q")
+    assert cli.main(["train", "dqn", "--env", "CartPole-v1", "--steps", "6000", "--set", "n_envs=4",
+                     "--ray-workers", "2", "--set", "tensorboard=false", "--run-dir", run_dir,
+                     "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    rows = [json.loads(x) for x in open(os.path.join(run_dir, "metrics.jsonl"))]
+    last = [r for r in rows if "replay/size" in r][-1]
+    assert last["replay/size"] == summary["time/steps"] == 6144
+    assert last["optim/gradient_steps"] > 500
+    assert summary["eval/return_mean"] >= 100
+
+
+def test_ray_workers_must_split_n_envs(tmp_path, capsys):
+    assert cli.main(["train", "ppo", "--env", "CartPole-v1", "--ray-workers", "3",
+                     "--run-dir", str(tmp_path / "x")]) == 2
+    assert "n_envs=8 does not split over --ray-workers 3" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("algo,sets,match", [("random", {}, "not 'random'"), ("reinforce", {}, "not 'reinforce'"),
+                                             ("dqn", {"her": True}, "her=true"),
+                                             ("ppo", {"normalize_obs": True}, "normalize_obs"),
+                                             ("ppo", {"recurrent": True}, "recurrent")])
+def test_distributed_refuses_what_it_cannot_split(algo, sets, match):
+    from rlplaybook.core.errors import ConfigError
+    from rlplaybook.distributed.rollouts import DistributedPPO
+    from rlplaybook.experiment import run
+
+    spec = run.resolve(algo, "CartPole-v1", sets=sets)
+    with pytest.raises(ConfigError, match=match):
+        DistributedPPO(spec, workers=2, envs_per_worker=2)
