@@ -76,10 +76,11 @@ def test_dqn_with_a_count_bonus_solves_deep_sea_where_plain_dqn_does_not(tmp_pat
 def test_ppo_with_rnd_and_an_intrinsic_value_head_solves_deep_sea_where_plain_ppo_does_not(
         plain_ppo, tmp_path_factory):
     """RND for PPO as Burda et al. build it: V_ext (episodic, gamma) and V_int (non-episodic,
-    gamma_int) heads, A = 2 A_ext + 1 A_int. gamma_int = 0.9, not the paper's 0.99: deep-sea
-    episodes last 11 steps, and a 100-step intrinsic horizon spanning ~9 episodes did not solve
-    size 12 in 30k steps (seed 0; nor with beta 1.0, nor with gamma 0.999). Solved at ~16k."""
-    sets = {**PPO_SETTINGS, "bonus": "rnd", "bonus_beta": 0.1, "int_value_head": True, "gamma_int": 0.9}
+    gamma_int) heads, A = 2 A_ext + 1 A_int. gamma_int = 0.9 and beta = 0.5 were the setting
+    that solved deep sea 12 in 30k steps on both seeds we tried (0: ~16k, 1: ~8k). Deep-sea
+    episodes last 11 steps, so the paper's 0.99 makes an intrinsic horizon of ~9 episodes.
+    With it, beta 0.1 solved seed 1 only and beta 0.5 seed 0 only (docs/exploration.md)."""
+    sets = {**PPO_SETTINGS, "bonus": "rnd", "bonus_beta": 0.5, "int_value_head": True, "gamma_int": 0.9}
     two_heads = train(tmp_path_factory, "ppo", sets, PPO_STEPS)
     assert two_heads["eval/return_mean"] > SOLVED
     assert plain_ppo["eval/return_mean"] < 0.1

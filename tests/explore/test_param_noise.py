@@ -101,3 +101,40 @@ def test_param_noise_bad_inputs_are_config_errors(algo, sets, match):
     with pytest.raises(ConfigError, match=match):
         spec = run.resolve(algo, "rlplaybook/DeepSea-v0", sets={"param_noise": True, **sets})
         run.build_agent(spec)
+
+
+def test_adapted_weight_noise_explores_a_chain_further_than_action_noise():
+    """On a 60-state chain (reward far right) an untrained policy dithers: per step left or right
+    at ~50/50, so 200 steps reach about state 20. With sigma adapted to delta = 0.1 nats, each
+    rollout's policy leans one way in every state (the head's bias moves them all at once), and
+    some rollouts walk to the end. Furthest state of 4 envs x 200 steps, 8 rollouts, no learning."""
+    from rlplaybook.envs.make import make_vec_env
+
+    def furthest(agent, perturb: bool) -> list[int]:
+        envs = make_vec_env("rlplaybook/Chain-v0", 4, {"n_states": 60})
+        reached = []
+        for rollout in range(8):
+            obs, _ = envs.reset(seed=rollout)
+            best = np.asarray(obs).copy()
+            for _ in range(200):
+                obs, *_ = envs.step(agent.act(obs))
+                best = np.maximum(best, obs)
+            reached.append(int(best.max()))
+            if perturb:
+                agent.resample()
+        envs.close()
+        return reached
+
+    chain = {"env_kwargs": {"n_states": 60}}
+    plain = build("rlplaybook/Chain-v0", **chain)
+    noisy = build("rlplaybook/Chain-v0", **chain, param_noise_std=0.01, param_noise_delta=0.1, param_noise_adapt=1.1)
+    states = np.arange(60)
+    for _ in range(100):  # the adaptation the updates would do, on the chain's states
+        noisy.sigma = adapt_sigma(noisy.sigma, noisy.measure(states), noisy.delta, noisy.alpha)
+        noisy.resample()
+    plain.base.behaviour_net = None  # the same PPO acting with its own (action-space) noise only
+    without, with_noise = furthest(plain, False), furthest(noisy, True)
+    print("furthest state per rollout: action noise", without, "param noise", with_noise)
+    # measured: action noise 12-49 (mean 25.6), never the end; param noise 3 rollouts at 59 (mean 36.4)
+    assert max(without) < 59 and sum(r == 59 for r in with_noise) >= 2
+    assert np.mean(with_noise) > np.mean(without) + 5

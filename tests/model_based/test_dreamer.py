@@ -294,7 +294,7 @@ def test_state_dict_round_trip_gives_the_same_greedy_actions():
     assert clone.steps == agent.steps and clone.gradient_steps == agent.gradient_steps
 
 
-def test_cli_trains_resumes_and_refuses_a_vector_env(tmp_path, capsys):
+def test_cli_trains_resumes_and_refuses_vector_observations(tmp_path, capsys):
     run_dir = str(tmp_path / "run")
     tiny = [f"{k}={v}" for k, v in {**SMALL, "learning_starts": 40, "eval_episodes": 2,
                                     "checkpoint_every": 50, "tensorboard": False}.items()]
@@ -310,16 +310,19 @@ def test_cli_trains_resumes_and_refuses_a_vector_env(tmp_path, capsys):
 
 
 # ---- learning (slow) ---------------------------------------------------------------------
-MARGIN = 10.0
-RECON_RATIO = 0.5
-REWARD_RATIO = 0.8
+# measured, seed 0 (docs/dreamer.md): dreamer -3.3 (20/20 on the goal), random -33.7 on the
+# same evaluation episodes; reconstruction 26.9 -> 3.4 (0.13), reward 0.023 -> 0.0016 (0.07)
+MARGIN = 20.0
+RECON_RATIO = 0.25
+REWARD_RATIO = 0.25
 
 
 @pytest.mark.slow
 def test_dreamer_beats_the_random_policy_on_pixel_reach_and_its_model_losses_fall(tmp_path):
-    """The shipped preset (3,000 env steps, ~725 gradient steps): the greedy return over 20
+    """The shipped preset (3,000 env steps, 550 gradient steps): the greedy return over 20
     evaluation episodes beats the random policy's on the same episodes by MARGIN, and the
-    reconstruction and reward losses of the last metrics line are below RATIO of the first."""
+    reconstruction and reward losses of the last metrics line are below RATIO times those of
+    the first (the mean over the 300 pretraining updates)."""
     spec = run.resolve("dreamer", ENV, sets={"tensorboard": False, "progress": "off", "eval_every": 0},
                        flags={"seed": 0})
     summary, run_dir = run.train(spec, run_dir=str(tmp_path / "run"), console=False)
@@ -328,6 +331,7 @@ def test_dreamer_beats_the_random_policy_on_pixel_reach_and_its_model_losses_fal
                         spec.trainer.eval_episodes, seed=eval_seed(0), env_kwargs=spec.trainer.env_kwargs)
     dreamer_mean, random_mean = summary["eval/return_mean"], baseline["eval/return_mean"]
     assert dreamer_mean >= random_mean + MARGIN, (dreamer_mean, random_mean)
+    assert summary["eval/success_rate"] >= 0.8, summary
     rows = read_metrics(run_dir)
     for key, ratio in (("model/reconstruction_loss", RECON_RATIO), ("model/reward_loss", REWARD_RATIO)):
         values = [r[key] for r in rows if key in r]

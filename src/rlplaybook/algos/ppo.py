@@ -61,6 +61,17 @@ class PPO(OnPolicyAgent):
     Config = PPOConfig
     probe_settings = {**OnPolicyAgent.probe_settings, "batch_size": 64, "n_epochs": 4}
 
+    @classmethod
+    def check_run(cls, spec: Any) -> None:
+        """Extra streams need the extension that feeds them (checked before anything is written)."""
+        bonus, constraint = spec.sections.get("bonus"), spec.sections.get("constraint")
+        if spec.agent.int_value_head and getattr(bonus, "bonus", "none") == "none":
+            raise ConfigError("int_value_head=true needs an intrinsic bonus (allowed: bonus=rnd, icm, "
+                              "count, simhash, pseudocount)")
+        if spec.agent.cost_critic and getattr(constraint, "cost_limit", None) is None:
+            raise ConfigError("cost_critic=true needs a cost limit (set cost_limit=D on an env "
+                              "reporting info['cost'])")
+
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         from rlplaybook.algos.ppo_fast import FastPPOUpdate, supports_fast_update  # imports this module

@@ -90,6 +90,13 @@ class SAC(OffPolicyAgent):
     def check_spaces(cls, obs_space, action_space) -> None:
         check_continuous("sac", obs_space, action_space)
 
+    @classmethod
+    def check_run(cls, spec: Any) -> None:
+        """The cost critic needs the constraint extension (checked before anything is written)."""
+        if spec.agent.cost_critic and getattr(spec.sections.get("constraint"), "cost_limit", None) is None:
+            raise ConfigError("cost_critic=true needs a cost limit (set cost_limit=D on an env "
+                              "reporting info['cost'])")
+
     def __init__(self, config: SACConfig, obs_space, action_space, n_envs: int, seed: int,
                  total_steps: int = 0) -> None:
         if config.cost_critic and self.name != "sac":

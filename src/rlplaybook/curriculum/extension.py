@@ -44,6 +44,8 @@ class CurriculumConfig:
 
 
 class CurriculumCallback(Callback):
+    state_key = "curriculum"
+
     def __init__(self, scheduler: Any, window: int, seed: int) -> None:
         self.scheduler, self.window = scheduler, window
         self.rng = np.random.default_rng(seed)
@@ -52,7 +54,21 @@ class CurriculumCallback(Callback):
         self.assigned: np.ndarray | None = None
         self.rows: list[dict[str, float]] = []  # what was logged, for tests and plots
 
+    def state_dict(self) -> dict:
+        return {"scheduler": self.scheduler.state_dict(), "rng": self.rng.bit_generator.state,
+                "assigned": None if self.assigned is None else self.assigned.copy(),
+                "window": [list(self._d), list(self._s)]}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.rng.bit_generator.state = state["rng"]
+        self.assigned = None if state["assigned"] is None else np.asarray(state["assigned"], dtype=np.float64)
+        self._d, self._s = list(state["window"][0]), list(state["window"][1])
+
     def on_start(self, trainer: Any) -> None:
+        if self.assigned is not None:  # resumed: the envs' difficulties are in their snapshots
+            trainer.envs.set_attr("curriculum_difficulty", self.assigned.tolist())
+            return
         self.assigned = self.scheduler.sample(trainer.n_envs, self.rng)
         trainer.envs.set_attr("curriculum_difficulty", self.assigned.tolist())
         # the first episodes were reset before this call: the next reset applies it

@@ -57,7 +57,7 @@ def make_env(
     check_env_id(env_id)
     try:
         env = gym.make(env_id, **(env_kwargs or {}), **make_kwargs)
-    except TypeError as exc:  # a bad keyword reaches the env's __init__
+    except (TypeError, ValueError) as exc:  # a bad keyword or value reaches the env's __init__
         raise EnvError(f"env {env_id!r} rejected env_kwargs {env_kwargs!r}: {exc}") from None
     if frame_stack > 1:
         from rlplaybook.envs.wrappers import FrameStack

@@ -12,6 +12,16 @@ if TYPE_CHECKING:
 
 
 class Callback:
+    # Callbacks with state that must survive a resume (schedulers) name it here; the
+    # Trainer stores `state_dict()` under this key in every checkpoint.
+    state_key: str | None = None
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        pass
+
     def on_start(self, trainer: Trainer) -> None:
         pass
 

@@ -123,7 +123,10 @@ def resolve(
     agent_cfg = validate(apply_overrides(cls.Config(), agent_values))
     sections = {key: validate(apply_overrides(cfg_cls(), section_values[key]))
                 for key, cfg_cls in section_classes.items()}
-    return RunSpec(algo, env, trainer, agent_cfg, sections)
+    spec = RunSpec(algo, env, trainer, agent_cfg, sections)
+    if hasattr(cls, "check_run"):  # cross-section requirements (e.g. a value head needs a bonus)
+        cls.check_run(spec)
+    return spec
 
 
 def env_wrap(spec: RunSpec, training: bool, extensions: Sequence[Any] | None = None):

@@ -318,6 +318,7 @@ class Trainer:
             "diagnostics": dict(self._diagnostics),
             "env_nan_count": self.env_nan_count,
             "env": self._env_snapshot(),
+            "callbacks": {cb.state_key: cb.state_dict() for cb in self.callbacks if cb.state_key},
         }
         return state
 
@@ -347,6 +348,10 @@ class Trainer:
         self._diagnostics = dict(state.get("diagnostics", {}))
         self.env_nan_count = int(state.get("env_nan_count", 0))
         self._env_state = state.get("env", {"snapshots": None, "refused": "an older checkpoint"})
+        saved = state.get("callbacks", {})
+        for cb in self.callbacks:
+            if cb.state_key and cb.state_key in saved:
+                cb.load_state_dict(saved[cb.state_key])
 
     def save_checkpoint(self, final: bool = False) -> str | None:
         if self.run_dir is None:

@@ -26,6 +26,8 @@ EXPLORATION_PRESETS: dict[str, tuple[str, ...]] = {
     "pseudocount_bonus": ("any",),
     "icm_curiosity": ("any",),
     "rnd": ("any",),
+    "rnd_two_heads": ("ppo",),
+    "param_noise": ("ppo",),
     "lagrangian": ("any",),
 }
 

@@ -74,6 +74,8 @@ def adversarial_set(ranges: list[ParamRange], size: int, seed: int) -> list[dict
 
 
 class RandomizationCallback(Callback):
+    state_key = "randomization"
+
     def __init__(self, ext: RandomizationExtension) -> None:
         self.ext, self.cfg = ext, ext.config
         self.scale = ext.config.adr_init_scale if ext.config.adr else 1.0
@@ -84,6 +86,15 @@ class RandomizationCallback(Callback):
 
     def bounds(self) -> dict[str, tuple[float, float]]:
         return {r.name: scaled_bounds(r, self.ext.nominal[r.name], self.scale) for r in self.ext.ranges}
+
+    def state_dict(self) -> dict:
+        return {"scale": self.scale, "member_returns": [list(r) for r in self.member_returns],
+                "window": [list(self._success), list(self._returns)]}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.scale = float(state["scale"])
+        self.member_returns = [list(r) for r in state["member_returns"]]
+        self._success, self._returns = list(state["window"][0]), list(state["window"][1])
 
     def on_start(self, trainer: Any) -> None:
         if self.cfg.adr:
@@ -203,5 +214,11 @@ class RandomizationExtension(Extension):
         if self.ranges:
             out.append(self.callback)
         if self.heldout:
-            out.append(HeldOutEval(self, self.spec.trainer.eval_every))
+            self.heldout_eval = HeldOutEval(self, self.spec.trainer.eval_every)
+            out.append(self.heldout_eval)
         return out
+
+    def summary(self) -> dict[str, Any]:
+        """The final held-out evaluation beside the nominal one in summary.json."""
+        held = getattr(self, "heldout_eval", None)
+        return dict(held.last) if held is not None and held.last else {}

@@ -21,3 +21,4 @@ actor_lr: 3.0e-4
 critic_lr: 5.0e-4
 log_every: 250
 eval_episodes: 20
+buffer_size: 10000  # frames; the 3,000-step run stores 3,060
