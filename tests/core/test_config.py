@@ -26,6 +26,12 @@ def test_set_values_are_coerced_to_field_types():
                        target_kl=0.02, norm=False, extra={"size": 5})
 
 
+@pytest.mark.parametrize("text", ["64,32", "[64, 32]", "(64, 32)", " [64,32] "])
+def test_tuples_take_comma_lists_and_yaml_flow_lists(text):
+    cfg = apply_overrides(Demo(), parse_set_args([f"hidden_sizes={text}"]))
+    assert cfg.hidden_sizes == (64, 32)
+
+
 def test_none_is_accepted_only_for_optional_fields():
     assert apply_overrides(Demo(target_kl=0.1), {"target_kl": "none"}).target_kl is None
     with pytest.raises(ConfigError, match="'lr'.*None"):
@@ -48,6 +54,7 @@ def test_unknown_key_names_it_and_suggests_the_close_match():
         ("epochs", 101, r"'epochs': value 101 is out of range \[1, 100\]"),
         ("schedule", "cosin", r"'cosin'; did you mean 'cosine'"),
         ("hidden_sizes", "64,x", r"'hidden_sizes'"),
+        ("hidden_sizes", "[64, x]", r"'hidden_sizes'"),
         ("lr", "nan", r"'lr': value nan is not finite"),
     ],
 )

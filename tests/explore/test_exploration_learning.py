@@ -5,6 +5,9 @@ Deep sea N x N (rlplaybook/DeepSea-v0): the all-right path pays 0.99 and a unifo
 policy finds it with probability 2^-(N-1) per episode; "always left" pays 0. PPO runs on
 N = 12; DQN on N = 14, because on 12 plain DQN's random phase found the goal for one of two
 seeds. "Solved" = the greedy evaluation return is above 0.9. Numbers in docs/exploration.md.
+
+SimHash is tested where it matters, on continuous observations: deep sea with `obs_noise`, the
+one-hot plus N(0, 0.01^2) noise per entry, so no observation repeats and exact counts are useless.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ DQN_SETTINGS = {"env_kwargs": {"size": 14}, "n_envs": 2, "learning_starts": 500,
                 "lr": 1e-3, "target_update_interval": 250, "train_freq": 1, "log_every": 1000,
                 "eval_episodes": 1, "tensorboard": False}
 DQN_STEPS = 12_000
+NOISY_DQN = {**DQN_SETTINGS, "env_kwargs": {"size": 14, "obs_noise": 0.01}}
 
 
 def train(tmp_path_factory, algo: str, sets: dict, steps: int) -> dict:
@@ -84,3 +88,32 @@ def test_ppo_with_rnd_and_an_intrinsic_value_head_solves_deep_sea_where_plain_pp
     two_heads = train(tmp_path_factory, "ppo", sets, PPO_STEPS)
     assert two_heads["eval/return_mean"] > SOLVED
     assert plain_ppo["eval/return_mean"] < 0.1
+
+
+@pytest.mark.slow
+def test_dqn_with_simhash_solves_noisy_deep_sea_where_plain_dqn_and_exact_counts_do_not(tmp_path_factory):
+    """16 bits, not the default 32: the noise moves A x by N(0, (0.01 ||A_k||)^2) ~ 0.14 per bit,
+    which flips the bits whose projection of the cell is that small; with 32 bits a cell spread
+    over more codes. The exact count is the control: the same bonus without the hash fails."""
+    beta = {"bonus_beta": 0.2, "bonus_beta_final": 0.0}
+    simhash = train(tmp_path_factory, "dqn", {**NOISY_DQN, "bonus": "simhash", "simhash_bits": 16, **beta},
+                    DQN_STEPS)
+    exact = train(tmp_path_factory, "dqn", {**NOISY_DQN, "bonus": "count", **beta}, DQN_STEPS)
+    plain = train(tmp_path_factory, "dqn", {**NOISY_DQN, "bonus": "none"}, DQN_STEPS)
+    assert simhash["eval/return_mean"] > SOLVED
+    assert exact["eval/return_mean"] < 0.1
+    assert plain["eval/return_mean"] < 0.1
+
+
+@pytest.mark.slow
+def test_ppo_with_a_pseudocount_bonus_solves_deep_sea_where_plain_ppo_does_not(plain_ppo, tmp_path_factory):
+    """The density model is the factorised Bernoulli over the one-hot bits. Seeds 0 and 1 are
+    solved (training mean > 0.9 from about 5.4k and 5.9k steps), plain PPO solves neither."""
+    sets = {**PPO_SETTINGS, "bonus": "pseudocount", "bonus_beta": 0.1}
+    pseudo = [train(tmp_path_factory, "ppo", {**sets, "seed": seed}, PPO_STEPS)["eval/return_mean"]
+              for seed in (0, 1)]
+    plain = [plain_ppo["eval/return_mean"],
+             train(tmp_path_factory, "ppo", {**PPO_SETTINGS, "bonus": "none", "seed": 1}, PPO_STEPS)[
+                 "eval/return_mean"]]
+    assert all(r > SOLVED for r in pseudo)
+    assert all(r < 0.1 for r in plain)

@@ -98,7 +98,7 @@ def test_sac_cost_critic_bad_inputs_are_config_errors():
     with pytest.raises(ConfigError, match="n_step=1"):
         run.resolve("sac", "rlplaybook/PointHazard-v0", sets={"cost_critic": True, "n_step": 3})
     with pytest.raises(ConfigError, match="cost_critic=true is supported by sac, not mbpo"):
-        run.build_agent(run.resolve("mbpo", "rlplaybook/PointHazard-v0", sets={"cost_critic": True}))
+        run.resolve("mbpo", "rlplaybook/PointHazard-v0", sets={"cost_critic": True})
     assert sac().cost_q is None and not sac().supports_cost  # off by default
 
 

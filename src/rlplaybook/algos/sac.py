@@ -93,6 +93,8 @@ class SAC(OffPolicyAgent):
     @classmethod
     def check_run(cls, spec: Any) -> None:
         """The cost critic needs the constraint extension (checked before anything is written)."""
+        if spec.agent.cost_critic and cls.name != "sac":
+            raise ConfigError(f"cost_critic=true is supported by sac, not {cls.name}")
         if spec.agent.cost_critic and getattr(spec.sections.get("constraint"), "cost_limit", None) is None:
             raise ConfigError("cost_critic=true needs a cost limit (set cost_limit=D on an env "
                               "reporting info['cost'])")

@@ -104,7 +104,15 @@ class AgentWrapper:
         self.agent.observe(transition)
 
     def update(self) -> dict[str, float] | None:
-        return self.agent.update()
+        """The inner agent's update; when it reports, the wrapper's own `accounting()`
+        (metrics since the last report) rides along."""
+        metrics = self.agent.update()
+        if metrics is None:
+            return None
+        return {**metrics, **self.accounting()}
+
+    def accounting(self) -> dict[str, float]:
+        return {}
 
     def state_dict(self) -> dict[str, Any]:
         return {"agent": self.agent.state_dict()}

@@ -91,6 +91,9 @@ def coerce(key: str, value: Any, tp: Any) -> Any:
         raise ConfigError(unknown(f"value for {key!r}:", value, [str(c) for c in choices]))
     if origin is tuple:
         (inner, *_rest) = typing.get_args(tp) or (Any,)
+        if isinstance(value, str) and value.strip()[:1] in ("[", "("):  # a YAML flow list
+            parsed = parse_scalar(value.strip().replace("(", "[").replace(")", "]"))
+            value = parsed if isinstance(parsed, list) else value
         if isinstance(value, str):
             value = [parse_scalar(v) for v in value.split(",") if v.strip()]
         if isinstance(value, (int, float)) and not isinstance(value, bool):

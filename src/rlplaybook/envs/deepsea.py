@@ -8,6 +8,9 @@ cell, which needs N - 1 rights in a row: a dithering policy finds it with probab
 copy of the env with the same seed is the same MDP.
 
 Observation: one-hot of the cell (Box of N*N floats), `grid_shape = (N, N)` for heatmaps.
+With `obs_noise = sigma > 0` every observation gets N(0, sigma^2) noise on each entry: the
+observation is then continuous (no two are equal, so exact visit counts see every state as
+new) while still identifying the cell, the case hashed counts (SimHash) are meant for.
 Episodes last N - 1 steps (terminated at the bottom row). Optimal return 1 - move_cost * (N - 1) / N.
 """
 
@@ -24,17 +27,21 @@ class DeepSeaEnv(gym.Env):
     metadata = {"render_modes": ["ansi"], "render_fps": 4}
 
     def __init__(self, size: int = 10, move_cost: float = 0.01, mapping_seed: int = 0,
-                 render_mode: str | None = None) -> None:
+                 obs_noise: float = 0.0, render_mode: str | None = None) -> None:
         size = int(size)
         if size < 2:
             raise ConfigError(f"size = {size}; deep sea needs size >= 2")
         if float(move_cost) < 0:
             raise ConfigError(f"move_cost = {move_cost!r} must be >= 0")
+        if not float(obs_noise) >= 0:
+            raise ConfigError(f"obs_noise = {obs_noise!r} must be >= 0")
         if render_mode not in (None, "ansi"):
             raise ConfigError(f"render_mode = {render_mode!r}; allowed: None, 'ansi'")
         self.size, self.move_cost, self.render_mode = size, float(move_cost), render_mode
         self.grid_shape = (size, size)
-        self.observation_space = spaces.Box(0.0, 1.0, (size * size,), np.float32)
+        self.obs_noise = float(obs_noise)
+        low, high = (0.0, 1.0) if self.obs_noise == 0 else (-np.inf, np.inf)
+        self.observation_space = spaces.Box(low, high, (size * size,), np.float32)
         self.action_space = spaces.Discrete(2)
         # right_action[row, col]: the action index that moves right in that cell
         self.right_action = np.random.default_rng(mapping_seed).integers(0, 2, size=(size, size))
@@ -43,6 +50,8 @@ class DeepSeaEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         obs = np.zeros(self.size * self.size, dtype=np.float32)
         obs[self.row * self.size + self.col] = 1.0
+        if self.obs_noise > 0:
+            obs += self.np_random.normal(0.0, self.obs_noise, obs.shape).astype(np.float32)
         return obs
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

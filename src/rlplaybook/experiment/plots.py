@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 
@@ -10,20 +9,14 @@ import numpy as np
 
 from rlplaybook.core.errors import ConfigError
 from rlplaybook.experiment.stats import bootstrap_ci
+from rlplaybook.track.logger import read_jsonl
 
 
 def read_metrics(run_dir: str) -> list[dict]:
     path = os.path.join(run_dir, "metrics.jsonl")
     if not os.path.isfile(path):
         raise ConfigError(f"{run_dir!r} has no metrics.jsonl: is it a run directory?")
-    rows = []
-    with open(path, encoding="utf-8") as fh:
-        for line in fh:
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue  # a line cut short by a crash
-    return rows
+    return read_jsonl(path)
 
 
 def curve(rows: list[dict], key: str, x: str) -> tuple[np.ndarray, np.ndarray]:

@@ -87,12 +87,6 @@ class BonusAgent(AgentWrapper):
             out.update(self.bonus.metrics())
         return out
 
-    def update(self) -> dict[str, float] | None:
-        metrics = self.agent.update()
-        if metrics is None:
-            return None
-        return {**metrics, **self.accounting()}
-
     def state_dict(self) -> dict[str, Any]:
         state: dict[str, Any] = {"env_steps": self.env_steps}
         if self.bonus is not None:

@@ -69,12 +69,6 @@ class LagrangianAgent(AgentWrapper):
         self.reported, self.cost_sum, self.cost_steps = [], 0.0, 0
         return out
 
-    def update(self) -> dict[str, float] | None:
-        metrics = self.agent.update()
-        if metrics is None:
-            return None
-        return {**metrics, **self.accounting()}
-
     def state_dict(self) -> dict[str, Any]:
         own: dict[str, Any] = {"pending": list(self.pending)}
         if self.multiplier is not None:

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from rlplaybook.core.config import param
+from rlplaybook.track.logger import read_jsonl
 
 ENTROPY_KEYS = ("ppo/entropy", "a2c/entropy", "reinforce/entropy")
 KL_KEYS = ("ppo/approx_kl", "ppo/kl_mean")
@@ -303,13 +304,4 @@ class AlertsBackend:
 
 def read_alerts(run_dir: str) -> list[dict[str, Any]]:
     path = os.path.join(run_dir, "alerts.jsonl")
-    if not os.path.isfile(path):
-        return []
-    out = []
-    with open(path, encoding="utf-8") as fh:
-        for line in fh:
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return out
+    return read_jsonl(path) if os.path.isfile(path) else []

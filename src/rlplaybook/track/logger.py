@@ -28,6 +28,19 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def read_jsonl(path: str) -> list[dict[str, Any]]:
+    """Every complete JSON line of a file written by JsonlBackend-style appends; a line cut
+    short by a crash is skipped."""
+    rows = []
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return rows
+
+
 class JsonlBackend:
     """One JSON object per log event, always with `time/steps`; flushed line by line so a
     crash loses at most the line being written."""
