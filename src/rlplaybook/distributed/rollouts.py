@@ -90,31 +90,36 @@ class EnvRunner:
         self.ep_return = np.zeros(envs_per_worker)
         self.ep_length = np.zeros(envs_per_worker, dtype=np.int64)
 
-    def collect(self, weights: dict[str, Any], steps_done: int) -> dict[str, Any]:
+    def step(self, returns: list, lengths: list) -> Transition:
+        """One vector step with the Trainer's conventions (true final obs swapped in; finished
+        episodes' returns and lengths appended)."""
         from rlplaybook.experiment.trainer import _with_final_obs
 
-        agent, envs = self.agent, self.envs
+        obs = self.obs
+        action = self.agent.act(obs)
+        next_obs, reward, terminated, truncated, info = self.envs.step(action)
+        done = terminated | truncated
+        real_next = _with_final_obs(next_obs, info, done) if done.any() else next_obs
+        self.ep_return += reward
+        self.ep_length += 1
+        if done.any():
+            returns.extend(self.ep_return[done].tolist())
+            lengths.extend(self.ep_length[done].tolist())
+            self.ep_return[done] = 0.0
+            self.ep_length[done] = 0
+        self.obs = next_obs
+        return Transition(obs, action, reward, real_next, terminated, truncated, info)
+
+    def collect(self, weights: dict[str, Any], steps_done: int) -> dict[str, Any]:
+        """On-policy: one full rollout with the broadcast weights, GAE'd, back to the learner."""
+        agent = self.agent
         missing, unexpected = agent.net.load_state_dict(weights, strict=False)
         assert not unexpected and all(k.endswith("_extra_state") for k in missing), (missing, unexpected)
         agent.steps = steps_done  # schedules read the run's progress
         returns, lengths = [], []
         start = time.perf_counter()
-        obs = self.obs
         while not agent.buffer.full:
-            action = agent.act(obs)
-            next_obs, reward, terminated, truncated, info = envs.step(action)
-            done = terminated | truncated
-            real_next = _with_final_obs(next_obs, info, done) if done.any() else next_obs
-            agent.observe(Transition(obs, action, reward, real_next, terminated, truncated, info))
-            self.ep_return += reward
-            self.ep_length += 1
-            if done.any():
-                returns.extend(self.ep_return[done].tolist())
-                lengths.extend(self.ep_length[done].tolist())
-                self.ep_return[done] = 0.0
-                self.ep_length[done] = 0
-            obs = next_obs
-        self.obs = obs
+            agent.observe(self.step(returns, lengths))
         buf = agent.buffer
         c = agent.config
         buf.compute_returns_and_advantages(agent.predict_values(agent._last_next_obs), c.gamma,
@@ -126,33 +131,18 @@ class EnvRunner:
 
     def collect_transitions(self, weights: dict[str, Any], steps_done: int, n_steps: int) -> dict[str, Any]:
         """Off-policy: `n_steps` vector steps with the broadcast networks; the transitions back."""
-        from rlplaybook.experiment.trainer import _with_final_obs
-
-        agent, envs = self.agent, self.envs
+        agent = self.agent
         for name, state in weights.items():
             getattr(agent, name).load_state_dict(state)
         agent.steps = steps_done  # random actions until learning_starts, schedules by progress
-        rows: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated",
-                                                 "truncated")}
+        fields = ("obs", "action", "reward", "next_obs", "terminated", "truncated")
+        rows: dict[str, list] = {k: [] for k in fields}
         returns, lengths = [], []
-        obs = self.obs
         for _ in range(n_steps):
-            action = agent.act(obs)
-            next_obs, reward, terminated, truncated, info = envs.step(action)
-            done = terminated | truncated
-            real_next = _with_final_obs(next_obs, info, done) if done.any() else next_obs
-            for key, value in zip(rows, (obs, action, reward, real_next, terminated, truncated)):
-                rows[key].append(value)
-            self.ep_return += reward
-            self.ep_length += 1
-            if done.any():
-                returns.extend(self.ep_return[done].tolist())
-                lengths.extend(self.ep_length[done].tolist())
-                self.ep_return[done] = 0.0
-                self.ep_length[done] = 0
+            t = self.step(returns, lengths)
+            for key in fields:
+                rows[key].append(getattr(t, key))
             agent.steps += self.spec.trainer.n_envs
-            obs = next_obs
-        self.obs = obs
         return {"transitions": {k: _stack_time(v) for k, v in rows.items()}, "returns": returns,
                 "lengths": lengths}
 

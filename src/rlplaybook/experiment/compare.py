@@ -194,12 +194,7 @@ def _plot_curves(groups: dict[str, list[str]], out: str, key: str | None, x: str
     ax.set_xlabel(x_label)
     ax.set_ylabel(drawn_key)
     ax.set_title(f"{drawn_key}: per-seed lines, median and 95% bootstrap CI")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, ax, out)
 
 
 def _plot_profiles(methods: dict[str, Any], taus: np.ndarray, out: str) -> str:
@@ -213,6 +208,10 @@ def _plot_profiles(methods: dict[str, Any], taus: np.ndarray, out: str) -> str:
     ax.set_ylabel("fraction of runs with score > tau")
     ax.set_ylim(-0.02, 1.02)
     ax.set_title("performance profile")
+    return _save(plt, fig, ax, out)
+
+
+def _save(plt: Any, fig: Any, ax: Any, out: str) -> str:
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
