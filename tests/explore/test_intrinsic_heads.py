@@ -108,7 +108,9 @@ def test_int_value_head_combines_advantages_and_bypasses_the_fast_update():
     agent.combine_advantages()
     np.testing.assert_allclose(buf.advantages, 2.0 * ext + buf.stream_advantages[..., 0], rtol=1e-6)
     # V_int(s_t) computed after the rollout equals the head's value on the stored observations
-    np.testing.assert_allclose(buf.stream_values[0, :, 0], agent.stream_values(buf.obs[0])[:, 0], rtol=1e-6)
+    # float32: a batch of n_steps x n_envs and a batch of n_envs round differently in the last bit
+    np.testing.assert_allclose(buf.stream_values[0, :, 0], agent.stream_values(buf.obs[0])[:, 0],
+                               rtol=1e-5, atol=1e-6)
     before = agent.stream_heads.weight.detach().clone()
     metrics = agent.learn()
     assert "ppo/int_value_loss" in metrics
