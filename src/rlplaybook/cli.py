@@ -68,6 +68,8 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     p.add_argument("--run-dir", help="where to write the run (default runs/ALGO-ENV-sSEED-TIME)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue RUN_DIR from its last checkpoint")
+    p.add_argument("--allow-config-change", action="store_true",
+                   help="with --resume: accept a config.yaml edited since the checkpoint (recorded)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--ray-workers", type=int, metavar="W",
                    help="collect with W Ray env runners, n_envs/W envs each (ppo, a2c)")
@@ -170,10 +172,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     from rlplaybook.experiment import run
 
     sets = parse_set_args(args.set)
+    if args.allow_config_change and not args.resume:
+        raise RLPlaybookError("--allow-config-change goes with --resume RUN_DIR")
     if args.resume:
         if args.algo or args.env or sets or args.config or args.seed is not None:
             raise RLPlaybookError("--resume takes only --steps (the run's config.yaml holds the rest)")
-        summary, run_dir = run.resume(args.resume, total_steps=args.steps)
+        summary, run_dir = run.resume(args.resume, total_steps=args.steps,
+                                      allow_config_change=args.allow_config_change)
     else:
         spec = run.resolve(args.algo, args.env, args.config, sets,
                            {"seed": args.seed, "total_steps": args.steps})

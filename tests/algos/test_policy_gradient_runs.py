@@ -74,7 +74,7 @@ def test_tabular_learner_rejects_a_continuous_env():
 
 
 def test_ppo_config_errors_name_the_value():
-    with pytest.raises(ConfigError, match=r"'clip_eps': value 0.0 is out of range \(0, inf\]"):
+    with pytest.raises(ConfigError, match=r"'clip_eps': value 0.0 is out of range \(0, inf\)"):
         run.resolve("ppo", "CartPole-v1", sets={"clip_eps": 0.0})
     with pytest.raises(ConfigError, match="did you mean 'gae_lambda'"):
         run.resolve("ppo", "CartPole-v1", sets={"gae_lamda": 0.9})

@@ -50,7 +50,7 @@ def test_unknown_key_names_it_and_suggests_the_close_match():
         ("epochs", 2.5, r"'epochs': value 2.5 is not a int"),
         ("epochs", True, r"'epochs': value True is not a int"),
         ("norm", "maybe", r"'norm': value 'maybe' is not a bool"),
-        ("lr", 0.0, r"'lr': value 0.0 is out of range \(0, inf\]"),
+        ("lr", 0.0, r"'lr': value 0.0 is out of range \(0, inf\)"),
         ("epochs", 101, r"'epochs': value 101 is out of range \[1, 100\]"),
         ("schedule", "cosin", r"'cosin'; did you mean 'cosine'"),
         ("hidden_sizes", "64,x", r"'hidden_sizes'"),

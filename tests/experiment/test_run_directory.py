@@ -19,7 +19,9 @@ def train_random(tmp_path, **sets):
 
 def test_run_directory_layout_and_contracts(tmp_path):
     summary, run_dir = train_random(tmp_path, eval_every=500, checkpoint_every=500, tensorboard=True)
-    assert sorted(os.listdir(run_dir)) == ["checkpoints", "config.yaml", "metrics.jsonl", "summary.json", "tb"]
+    # .lock: the run directory lock (empty once the run has ended)
+    assert sorted(os.listdir(run_dir)) == [".lock", "checkpoints", "config.yaml", "metrics.jsonl", "summary.json", "tb"]
+    assert os.path.getsize(os.path.join(run_dir, ".lock")) == 0
     cfg = yaml.safe_load(open(os.path.join(run_dir, "config.yaml")))
     assert cfg["algo"] == "random" and cfg["env"] == "CartPole-v1" and cfg["total_steps"] == 1000
     rows = [json.loads(line) for line in open(os.path.join(run_dir, "metrics.jsonl"))]

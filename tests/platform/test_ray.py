@@ -1,15 +1,56 @@
-"""A 5-seed sweep from the CLI on a local Ray cluster (started once for this module)."""
+"""A 5-seed sweep from the CLI and `train --ray-workers` on one local Ray cluster (started once
+for this module), which listens on loopback only: `ss -ltnp` (or /proc) is read every 0.5 s
+while the module runs, for this process and everything below it (GCS, raylet, workers)."""
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import shutil
+import subprocess
+import threading
 
 import pytest
 
 from rlplaybook import cli
+from rlplaybook.distributed.local_ray import descendants, listening_sockets
 
 ray = pytest.importorskip("ray")
+LOOPBACK = ("127.", "::1", "::ffff:127.")
+
+
+def listening(pid: int) -> set[tuple[str, int, str, int]]:
+    """{(process, pid, ip, port)} of the TCP sockets listening in `pid` and its descendants."""
+    if shutil.which("ss") is None:
+        return set(listening_sockets(pid))
+    pids, out = set(descendants(pid)), set()
+    for line in subprocess.run(["ss", "-Hltnp"], capture_output=True, text=True, check=True).stdout.splitlines():
+        ip, _, port = line.split()[3].rpartition(":")
+        for name, p in re.findall(r'\("([^"]*)",pid=(\d+)', line):
+            if int(p) in pids:
+                out.add((name, int(p), ip.strip("[]").split("%")[0], int(port)))
+    return out
+
+
+class Watch(threading.Thread):
+    def __init__(self) -> None:
+        super().__init__(daemon=True)
+        self.seen: set = set()
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        while not self.done.is_set():
+            self.seen |= listening(os.getpid())
+            self.done.wait(0.5)
+
+    def assert_loopback_only(self, *processes: str) -> None:
+        """Every socket seen so far is on loopback, among them ones of `processes` (so Ray's
+        processes were there to be looked at)."""
+        seen = set(self.seen)
+        assert {s for s in seen if not s[2].startswith(LOOPBACK)} == set(), seen
+        names = {name for name, *_ in seen}  # comm: 15 characters ("ray::EnvRunner.", a method)
+        assert all(any(n.startswith(p) for n in names) for p in ("gcs_server", "raylet", *processes)), seen
 
 
 @pytest.fixture(scope="module")
@@ -17,7 +58,11 @@ def local_ray():
     from rlplaybook.experiment.sweep import ray_init
 
     ray_init(None, num_cpus=2)
-    yield
+    watch = Watch()
+    watch.start()
+    yield watch
+    watch.done.set()
+    watch.join()
     ray.shutdown()
 
 
@@ -39,6 +84,7 @@ def test_ray_sweep_five_seeds_then_skip(tmp_path, capsys, local_ray):
         summary = json.load(open(os.path.join(sweep_dir, t["run_dir"], "summary.json")))
         assert summary["time/steps"] == 300 and summary["eval/episodes"] == 2
     assert ray.is_initialized()  # the CLI reused the module's cluster rather than starting one
+    local_ray.assert_loopback_only("ray::run_trial")
     assert cli.main(args) == 1
     m2 = json.load(open(os.path.join(sweep_dir, "sweep.json")))
     assert sorted(t["status"] for t in m2["trials"]) == ["failed"] * 5 + ["skipped"] * 5
@@ -65,6 +111,7 @@ def test_distributed_ppo_learns_cartpole(tmp_path, capsys, local_ray):
 
     again = evaluate_run(run_dir, episodes=5)
     assert again["eval/return_mean"] == pytest.approx(summary["eval/return_mean"])
+    local_ray.assert_loopback_only("ray::EnvRunner")  # the runner actors' gRPC servers included
 
 
 @pytest.mark.slow

@@ -79,8 +79,15 @@ def test_a_checkpoint_for_other_spaces_is_refused(ppo_run, tmp_path):
     config = yaml.safe_load((changed / "config.yaml").read_text())
     config["frame_stack"] = 2  # Box(4,) -> Box(8,): the saved network cannot fit
     (changed / "config.yaml").write_text(yaml.safe_dump(config))
-    with pytest.raises(CheckpointError, match=r"spaces .*Box.*\(4,\).* do not match .*\(8,\)"):
+    with pytest.raises(ConfigError, match=r"config.yaml was edited since the checkpoint .*frame_stack: 1 -> 2"):
         run.resume(str(changed), console=False)
+    spaces = r"spaces .*Box.*\(4,\).* do not match .*\(8,\)"
+    with pytest.raises(CheckpointError, match=spaces):
+        run.evaluate_run(str(changed))
+    # as if killed at its last step checkpoint: resume would load the weights
+    os.rename(changed / "checkpoints" / "final.pt", changed / "checkpoints" / "step_000000000256.pt")
+    with pytest.raises(CheckpointError, match=spaces):
+        run.resume(str(changed), console=False, allow_config_change=True)
 
 
 def test_yaml_with_tags_is_refused_and_runs_nothing(tmp_path):

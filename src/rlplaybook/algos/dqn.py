@@ -45,7 +45,8 @@ class DQNConfig(OffPolicyConfig):
     learning_starts: int = param(1_000, "env steps of uniformly random actions before learning", min=0)
     batch_size: int = param(32, "transitions per gradient step", min=1)
     train_freq: int = param(4, "vector-env steps between training rounds", min=1)
-    hidden_sizes: tuple[int, ...] = param((64, 64), "hidden layer widths of the Q-network body")
+    hidden_sizes: tuple[int, ...] = param((64, 64), "hidden layer widths of the Q-network body",
+                                          min=1, max=16384)
     max_grad_norm: float = param(10.0, "clip gradients to this global norm (0: off)", min=0.0)
     tau: float = param(1.0, "target update rate (1: hard copy; <1: Polyak)", min=0.0, max=1.0,
                        min_exclusive=True)

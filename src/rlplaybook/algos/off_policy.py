@@ -41,7 +41,7 @@ class OffPolicyConfig:
     train_freq: int = param(1, "vector-env steps between training rounds", min=1)
     gradient_steps: int = param(1, "gradient steps per training round", min=1)
     n_step: int = param(1, "n-step returns (stop at episode ends)", min=1)
-    hidden_sizes: tuple[int, ...] = param((256, 256), "hidden layer widths")
+    hidden_sizes: tuple[int, ...] = param((256, 256), "hidden layer widths", min=1, max=16384)
     activation: str = param("relu", "hidden activation (relu, tanh, elu, gelu, silu)")
     max_grad_norm: float = param(0.0, "clip gradients to this global norm (0: off)", min=0.0)
     prioritized: bool = param(False, "prioritized replay (sum tree; Schaul et al. 2016)")

@@ -37,7 +37,8 @@ class OnPolicyConfig:
     ent_coef_final: float | None = param(None, "anneal c_e linearly to this (None: constant)", min=0.0)
     vf_coef: float = param(0.5, "value-loss coefficient c_v", min=0.0)
     max_grad_norm: float = param(0.5, "gradient clipping by global norm (0: off)", min=0.0)
-    hidden_sizes: tuple[int, ...] = param((64, 64), "hidden layer widths of actor and critic")
+    hidden_sizes: tuple[int, ...] = param((64, 64), "hidden layer widths of actor and critic",
+                                          min=1, max=16384)
     activation: str = param("tanh", "hidden activation (tanh, relu, elu, gelu, silu)")
     shared_network: bool = param(False, "one trunk for actor and critic")
     recurrent: bool = param(False, "GRU memory after the trunk (partially observable tasks)")

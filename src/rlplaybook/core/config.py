@@ -58,10 +58,37 @@ def type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+# Every YAML we read is small: a document past these is refused before it is built, so an
+# alias bomb ("billion laughs", which expands when the value is later walked or copied) or
+# a giant file never reaches the config system.
+MAX_YAML_BYTES = 1 << 20
+MAX_YAML_ALIASES = 32
+MAX_YAML_NODES = 20_000
+
+
+def safe_yaml(text: str, source: str) -> Any:
+    """`yaml.safe_load(text)` with the limits above; over a limit is a ConfigError."""
+    if len(text) > MAX_YAML_BYTES:
+        raise ConfigError(f"{source} is {len(text):,} characters of YAML; at most "
+                          f"{MAX_YAML_BYTES:,} are read")
+    aliases = nodes = 0
+    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+        if isinstance(event, yaml.AliasEvent):
+            aliases += 1
+            if aliases > MAX_YAML_ALIASES:
+                raise ConfigError(f"{source} uses more than {MAX_YAML_ALIASES} YAML aliases (*name); "
+                                  "write the values out")
+        elif isinstance(event, yaml.NodeEvent):
+            nodes += 1
+            if nodes > MAX_YAML_NODES:
+                raise ConfigError(f"{source} has more than {MAX_YAML_NODES:,} YAML nodes")
+    return yaml.safe_load(text)
+
+
 def parse_scalar(text: str) -> Any:
     """Parse a `--set` value the way YAML would (safe loader: no tags, no objects)."""
     try:
-        return yaml.safe_load(text) if text.strip() else ""
+        return safe_yaml(text, f"value {text[:40]!r}") if text.strip() else ""
     except yaml.YAMLError:
         return text
 
@@ -159,10 +186,16 @@ def check_range(key: str, value: Any, meta: Mapping[str, Any]) -> None:
         too_low = lo is not None and (v <= lo if meta.get("min_exclusive") else v < lo)
         too_high = hi is not None and v > hi
         if too_low or too_high:
-            left = "(" if meta.get("min_exclusive") else "["
-            lo_s = "-inf" if lo is None else f"{lo:g}"
-            hi_s = "inf" if hi is None else f"{hi:g}"
-            raise ConfigError(f"config key {key!r}: value {v!r} is out of range {left}{lo_s}, {hi_s}]")
+            raise ConfigError(f"config key {key!r}: value {v!r} is out of range {range_text(meta)}")
+
+
+def range_text(meta: Mapping[str, Any]) -> str:
+    """'[0, 1]', '(0, inf)': an infinite end is open, since infinite values are refused."""
+    lo, hi = meta.get("min"), meta.get("max")
+    left = "(" if meta.get("min_exclusive") or lo is None else "["
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s, right = ("inf", ")") if hi is None else (f"{hi:g}", "]")
+    return f"{left}{lo_s}, {hi_s}{right}"
 
 
 def apply_overrides(cfg: Any, overrides: Mapping[str, Any], source: str = "") -> Any:
@@ -215,9 +248,14 @@ def load_yaml(path: str) -> dict[str, Any]:
     """Safe-load a YAML mapping; tags (python objects) are refused by the safe loader."""
     try:
         with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
+            text = fh.read(MAX_YAML_BYTES + 1)
+        data = safe_yaml(text, f"config file {path!r}")
     except FileNotFoundError:
         raise ConfigError(f"config file {path!r} does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {path!r} is a folder, not a YAML file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file {path!r} is not UTF-8 text") from None
     except yaml.YAMLError as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ConfigError(f"config file {path!r} is not safe YAML: {first}") from None
@@ -242,9 +280,6 @@ def describe(cfg_cls: type) -> list[tuple[str, str, str, str]]:
         meta = f.metadata
         rng = ""
         if meta.get("min") is not None or meta.get("max") is not None:
-            lo = meta.get("min")
-            hi = meta.get("max")
-            left = "(" if meta.get("min_exclusive") else "["
-            rng = f" {left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
+            rng = " " + range_text(meta)
         rows.append((f.name, type_name(types_[f.name]), repr(default), meta.get("help", "") + rng))
     return rows

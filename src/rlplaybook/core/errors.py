@@ -22,6 +22,10 @@ class CheckpointError(RLPlaybookError, ValueError):
     """A checkpoint is missing, truncated, unsafe, or from another algorithm or env."""
 
 
+class StorageError(RLPlaybookError, OSError):
+    """A run's file could not be written (disk full, no permission); what was there is intact."""
+
+
 def close_matches(value: str, allowed: Iterable[str], n: int = 3) -> list[str]:
     allowed = list(allowed)
     by_lower = {a.lower(): a for a in allowed}

@@ -172,8 +172,8 @@ class DistributedPPO:
         if workers < 1 or envs_per_worker < 1:
             raise ConfigError(f"workers ({workers}) and envs_per_worker ({envs_per_worker}) must be >= 1")
         check_distributable(spec)
+        from rlplaybook.distributed.local_ray import ray_init
         from rlplaybook.experiment.run import build_agent
-        from rlplaybook.experiment.sweep import ray_init
 
         self.ray = ray_init(address)
         self.spec = _with_envs(spec, workers * envs_per_worker, spec.trainer.seed)
@@ -231,8 +231,8 @@ class DistributedOffPolicy:
         check_distributable(spec)
         import torch
 
+        from rlplaybook.distributed.local_ray import ray_init
         from rlplaybook.experiment.run import build_agent
-        from rlplaybook.experiment.sweep import ray_init
 
         self.ray = ray_init(address)
         self.spec = _with_envs(spec, workers * envs_per_worker, spec.trainer.seed)

@@ -104,6 +104,11 @@ def make_vec_env(
     return GuardedAsyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP, step_timeout=step_timeout)
 
 
+class EnvStepHung(EnvError):
+    """An env step abandoned because it did not return in time after a stop signal (raised out
+    of the step by `experiment.guards.StopSignals`' alarm)."""
+
+
 class EnvSlot(gym.Wrapper):
     """The outermost wrapper of sub-env `index`: an exception inside the env comes out as an
     EnvError naming the env, its index, its step count and the original error (in an async
@@ -164,6 +169,10 @@ class GuardedAsyncVectorEnv(gym.vector.AsyncVectorEnv):
         try:
             self.step_async(actions)
             return self.step_wait(timeout=self.step_timeout)
+        except EnvStepHung:  # a stop signal's timer fired mid-wait: the pipes are out of step
+            self._state = AsyncState.DEFAULT
+            self.close(terminate=True)
+            raise
         except (EOFError, ConnectionError, multiprocessing.TimeoutError) as exc:
             deadline = time.monotonic() + 2.0  # a closed pipe can be seen before the exit is
             while not isinstance(exc, multiprocessing.TimeoutError) and time.monotonic() < deadline:

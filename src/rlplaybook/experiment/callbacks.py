@@ -68,10 +68,18 @@ class EvalCallback(Periodic):
     """Greedy evaluation every `every` steps and once at the end; optionally stops the run
     when the evaluation mean reaches `stop_at_return`."""
 
+    state_key = "eval"  # a run resumed at the step it last evaluated must not evaluate again
+
     def __init__(self, every: int, stop_at_return: float | None = None) -> None:
         super().__init__(every)
         self.stop_at_return = stop_at_return
         self._evaluated_at = -1
+
+    def state_dict(self) -> dict:
+        return {"evaluated_at": self._evaluated_at}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._evaluated_at = int(state["evaluated_at"])
 
     def fire(self, trainer: Trainer) -> None:
         result = trainer.evaluate()
@@ -88,10 +96,8 @@ class EvalCallback(Periodic):
 
 
 class CheckpointCallback(Periodic):
-    """A step checkpoint every `every` steps and final.pt at the end."""
+    """A step checkpoint every `every` steps (final.pt, which carries the summary, is written
+    by the run once the summary is complete: `experiment/run.py`)."""
 
     def fire(self, trainer: Trainer) -> None:
         trainer.save_checkpoint()
-
-    def on_end(self, trainer: Trainer) -> None:
-        trainer.save_checkpoint(final=True)

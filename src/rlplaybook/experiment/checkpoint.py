@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from rlplaybook.core.errors import CheckpointError
+from rlplaybook.core.errors import CheckpointError, StorageError
+from rlplaybook.core.failpoints import failpoint
 
 FORMAT = "rlplaybook-checkpoint-v1"
 
@@ -34,20 +35,35 @@ def _to_saveable(obj: Any) -> Any:
 
 
 def atomic_write_bytes(path: str, write_fn) -> None:
-    """Write via a temp file in the same folder, fsync, then rename over `path`."""
+    """Write via a temp file in the same folder, fsync, then rename over `path`: a reader (or
+    a resume after a crash) sees the old file or the new one, never a part. A failed write
+    (disk full, no permission) removes its temp file and raises StorageError."""
     folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    tmp = None
     try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
         with os.fdopen(fd, "wb") as fh:
             write_fn(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        failpoint("before_rename", path)
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+        tmp = None
+        failpoint("after_rename", path)
+    except OSError as exc:
+        reason = exc.strerror or str(exc) or type(exc).__name__
+        raise StorageError(f"could not write {path!r}: {reason} (errno {exc.errno}); the file "
+                           "that was there, if any, is intact") from None
+    except RuntimeError as exc:  # torch.save wraps the OSError of a full disk in its own
+        if "No space left" not in str(exc) and "write" not in str(exc).lower():
+            raise
+        first = str(exc).splitlines()[0]
+        raise StorageError(f"could not write {path!r}: {first}; the file that was there, if any, "
+                           "is intact") from None
+    finally:
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
-        raise
 
 
 def atomic_write_text(path: str, text: str) -> None:

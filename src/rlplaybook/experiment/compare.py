@@ -24,19 +24,14 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import yaml
 
+from rlplaybook.core.config import load_yaml
 from rlplaybook.core.errors import ConfigError, unknown
 from rlplaybook.experiment.plots import pick_key, read_metrics
 from rlplaybook.experiment.stats import performance_profile, summarize
 
 X_AXES = {"steps": ("time/steps", "env steps"), "wall": ("time/wall_clock", "wall-clock (s)")}
 PER_RUN_KEYS = ("seed",)  # config keys that differ between seeds of one method
-
-
-def _load_yaml(path: str) -> dict[str, Any]:
-    with open(path, encoding="utf-8") as fh:
-        return yaml.safe_load(fh) or {}
 
 
 def collect(paths: Sequence[str]) -> dict[str, list[str]]:
@@ -54,7 +49,7 @@ def collect(paths: Sequence[str]) -> dict[str, list[str]]:
                 label = f"{manifest['algo']} {extra}".strip()
                 groups.setdefault(label, []).append(os.path.join(path, t["run_dir"]))
         elif os.path.isfile(os.path.join(path, "config.yaml")):
-            loose.append((path, _load_yaml(os.path.join(path, "config.yaml"))))
+            loose.append((path, load_yaml(os.path.join(path, "config.yaml"))))
         else:
             raise ConfigError(f"{path!r} is neither a run directory (config.yaml) nor a sweep "
                               "directory (sweep.json)")

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from rlplaybook.envs.make import make_vec_env
+from rlplaybook.experiment.guards import finite_checker, zero_non_finite
 
 # an evaluation episode of an env without its own time limit ends here
 EVAL_TIME_LIMIT = 10_000
@@ -45,12 +46,20 @@ def evaluate(
         ep_length = np.zeros(k, dtype=np.int64)
         recurrent = getattr(agent, "recurrent", False)  # memory must reset per episode
         starts = np.ones(k, dtype=bool)
+        obs_ok = finite_checker(envs.single_observation_space)
+        nan_steps = 0
         while not (finished >= quota).all():
             if recurrent:
                 action = agent.act(obs, deterministic=True, episode_starts=starts)
             else:
                 action = agent.act(obs, deterministic=True)
             obs, reward, terminated, truncated, info = envs.step(action)
+            if not np.isfinite(reward).all():  # guarded as in training: zeroed and counted
+                nan_steps += 1
+                reward = np.nan_to_num(reward, nan=0.0, posinf=0.0, neginf=0.0)
+            if obs_ok is not None and not obs_ok(obs):
+                nan_steps += 1
+                obs = zero_non_finite(obs)
             starts = terminated | truncated
             ep_return += reward
             ep_length += 1
@@ -75,4 +84,6 @@ def evaluate(
     }
     if successes:
         out[f"{prefix}/success_rate"] = float(np.mean(successes))
+    if nan_steps:
+        out[f"{prefix}/nan_count"] = nan_steps
     return out

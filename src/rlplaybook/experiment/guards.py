@@ -16,9 +16,11 @@ than `nan_rollbacks` times the run stops with `NonFiniteError`.
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import fields, is_dataclass
 from typing import Any
@@ -27,7 +29,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from rlplaybook.core.errors import ConfigError, RLPlaybookError
+from rlplaybook.core.errors import ConfigError, EnvError, RLPlaybookError
 
 
 class NonFiniteError(RLPlaybookError):
@@ -91,16 +93,43 @@ def scale_learning_rates(agent: Any, factor: float) -> list[str]:
 
 
 class StopSignals:
-    """SIGINT/SIGTERM set `stop_reason` on the trainer instead of killing the process, so
-    the current update finishes and a checkpoint is written; a second signal kills as usual.
-    Installed only in the main thread (signal handlers cannot be set elsewhere)."""
+    """SIGINT/SIGTERM stop the Trainer between steps instead of killing the process.
+
+    - The first signal sets `stop_reason` (through `on_signal`): the step and update in flight
+      finish, a checkpoint is written, the run exits 0 with the resume command.
+    - An env step that does not return (a hung env of a sync vector env runs in this very
+      thread) is bounded: the first signal also arms SIGALRM. If the Trainer is still inside
+      `envs.step` `step_timeout` seconds after the signal, the alarm's handler raises
+      `EnvStepHung` out of the env's step; the run stops with one line naming the env and its
+      step, writes no checkpoint (the env is mid-step) and says which one is intact and how to
+      resume. A step still running 1 s after the signal prints one line saying that it waits.
+    - A second signal exits at once: one line on stderr, child processes (async env workers)
+      terminated, `os._exit(128 + signum)`.
+
+    "Inside `envs.step`" costs the Trainer one attribute write per step: `step_at = steps`
+    right before `envs.step`; `steps()` (the Trainer's count) moves on right after it returns.
+    The handlers are Python's, so they run wherever the interpreter gets control: in
+    `time.sleep`, blocking I/O, Python loops; not inside C code that never returns to it (such
+    an env stops only by SIGKILL; `vectorization=async` bounds it with `step_timeout`).
+    Installed only in the main thread (signal handlers cannot be set elsewhere); SIGALRM's
+    previous handler is put back on exit."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    NOTICE_AFTER = 1.0  # seconds after the signal: say that a step is still running
+    RETRY = 0.5  # seconds between alarms while no step is running, or after raising
 
-    def __init__(self, on_signal: Callable[[str], None]) -> None:
+    def __init__(self, on_signal: Callable[[str], None], step_timeout: float | None = None,
+                 steps: Callable[[], int] | None = None, run_dir: str | None = None) -> None:
         self.on_signal = on_signal
+        self.step_timeout = step_timeout
+        self.steps = steps
+        self.run_dir = run_dir
+        self.step_at = -1  # the Trainer's step count when it last entered envs.step
         self.received: str | None = None
+        self.hung: EnvError | None = None
         self._previous: dict[int, Any] = {}
+        self._signal_at = 0.0
+        self._noticed = False
 
     def __enter__(self) -> StopSignals:
         if threading.current_thread() is threading.main_thread():
@@ -108,16 +137,90 @@ class StopSignals:
                 self._previous[sig] = signal.signal(sig, self._handle)
         return self
 
-    def _handle(self, signum: int, frame: Any) -> None:
-        self.received = signal.Signals(signum).name
-        for sig, previous in self._previous.items():  # a second signal acts as usual
-            signal.signal(sig, previous)
-        self.on_signal(self.received)
+    def _in_step(self) -> bool:
+        return self.steps is not None and self.step_at == self.steps()
 
-    def __exit__(self, *exc: Any) -> None:
+    def _handle(self, signum: int, frame: Any) -> None:
+        name = signal.Signals(signum).name
+        if self.received is not None:
+            self._exit_now(signum, name)
+        self.received = name
+        self._signal_at = time.monotonic()
+        if self.step_timeout is not None and self.steps is not None and hasattr(signal, "setitimer"):
+            self._previous.setdefault(signal.SIGALRM, signal.signal(signal.SIGALRM, self._alarm))
+            signal.setitimer(signal.ITIMER_REAL, min(self.NOTICE_AFTER, self.step_timeout))
+        self.on_signal(name)
+
+    def _alarm(self, signum: int, frame: Any) -> None:
+        if not self._in_step():  # acting, updating, a callback: the loop stops by itself
+            signal.setitimer(signal.ITIMER_REAL, self.RETRY)
+            return
+        waited = time.monotonic() - self._signal_at
+        env, step = _env_step_in(frame) or ("the vector env", f"its step at trainer step {self.steps()}")
+        if waited < self.step_timeout:
+            if not self._noticed:
+                self._noticed = True
+                _say(f"rlplaybook: {self.received}: {env} is still in {step}; waiting up to "
+                     f"step_timeout={self.step_timeout:g}s for it (send the signal again to exit "
+                     f"at once)")
+            signal.setitimer(signal.ITIMER_REAL, max(self.step_timeout - waited, 0.001))  # 0 disarms
+            return
+        signal.setitimer(signal.ITIMER_REAL, self.RETRY)  # again, should the env swallow it
+        from rlplaybook.envs.make import EnvStepHung
+
+        self.hung = EnvStepHung(f"{env} hung in {step}: no result {waited:.1f}s after {self.received} "
+                                f"(step_timeout={self.step_timeout:g}s)")
+        raise self.hung
+
+    def _exit_now(self, signum: int, name: str) -> None:
+        import multiprocessing
+
+        for child in multiprocessing.active_children():  # async env workers
+            child.terminate()
+        where = f" at trainer step {self.steps()}" if self.steps is not None else ""
+        _say(f"rlplaybook: second signal ({name}): exiting at once{where} without a checkpoint; "
+             f"{resume_hint(self.run_dir)}")
+        os._exit(128 + signum)
+
+    def __exit__(self, exc_type: Any, exc: BaseException | None, tb: Any) -> None:
+        if signal.SIGALRM in self._previous:
+            signal.setitimer(signal.ITIMER_REAL, 0)
         for sig, previous in self._previous.items():
             signal.signal(sig, previous)
         self._previous = {}
+        if self.hung is not None and isinstance(exc, EnvError):
+            raise EnvError(f"{exc}; the run stops without a new checkpoint (the env is mid-step): "
+                           f"{resume_hint(self.run_dir)}") from None
+
+
+def resume_hint(run_dir: str | None) -> str:
+    """Which checkpoint a stopped run can continue from, and the command."""
+    from rlplaybook.experiment.checkpoint import checkpoint_files
+
+    if run_dir is None:
+        return "no run directory, so nothing to resume"
+    files = checkpoint_files(os.path.join(run_dir, "checkpoints"))
+    if not files:
+        return f"no checkpoint was written yet (checkpoint_every), so {run_dir} cannot be resumed"
+    return f"the last checkpoint, {files[-1]}, is intact; resume with: rlplaybook train --resume {run_dir}"
+
+
+def _env_step_in(frame: Any) -> tuple[str, str] | None:
+    """('env 1 (ID)', 'step 31') when `frame` runs inside a sub-env's step (its EnvSlot)."""
+    from rlplaybook.envs.make import EnvSlot
+
+    while frame is not None:
+        if frame.f_code is EnvSlot.step.__code__:
+            slot = frame.f_locals.get("self")
+            return f"env {slot.index} ({slot.env_id})", f"step {slot.env_steps}"
+        frame = frame.f_back
+    return None
+
+
+def _say(line: str) -> None:
+    """One line on stderr from a signal handler (os.write: print could re-enter a write that
+    the signal interrupted)."""
+    os.write(2, (line + "\n").encode("utf-8", "replace"))
 
 
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.=-]*")

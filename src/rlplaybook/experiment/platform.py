@@ -13,6 +13,7 @@ from typing import Any, Literal
 from rlplaybook.core.config import param
 from rlplaybook.experiment.extensions import Extension
 from rlplaybook.track.alerts import AlertsBackend, AlertsConfig, build_rules
+from rlplaybook.track.logger import read_jsonl
 
 
 @dataclass
@@ -73,6 +74,9 @@ class AlertsExtension(Extension):
         print_fn = None if self.config.alert_print else (lambda line: None)
         self.backend = AlertsBackend(build_rules(self.config, self.spec.trainer.total_steps), run_dir,
                                      print_fn)
+        metrics = os.path.join(run_dir, "metrics.jsonl")
+        if os.path.isfile(metrics) and os.path.getsize(metrics):  # a resumed run
+            self.backend.replay(read_jsonl(metrics, warn=False))
         return [self.backend]
 
     def summary(self) -> dict[str, Any]:

@@ -17,8 +17,7 @@ import os
 import re
 from typing import Any
 
-import yaml
-
+from rlplaybook.core.config import load_yaml
 from rlplaybook.core.errors import ConfigError
 from rlplaybook.experiment.plots import read_metrics
 from rlplaybook.track.alerts import read_alerts
@@ -91,8 +90,7 @@ def build_report(run_dir: str, out: str | None = None) -> str:
     config_path = os.path.join(run_dir, "config.yaml")
     if not os.path.isfile(config_path):
         raise ConfigError(f"{run_dir!r} is not a run directory (no config.yaml)")
-    with open(config_path, encoding="utf-8") as fh:
-        config = yaml.safe_load(fh) or {}
+    config = load_yaml(config_path)
     rows = read_metrics(run_dir)
     summary: dict[str, Any] = {}
     if os.path.isfile(os.path.join(run_dir, "summary.json")):

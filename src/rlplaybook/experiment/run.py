@@ -8,11 +8,12 @@ nothing behind.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
 import re
-import shutil
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -24,15 +25,22 @@ import torch
 import yaml
 
 from rlplaybook.algos.registry import get_algorithm
-from rlplaybook.core.config import apply_overrides, fields_of, load_yaml, to_dict, validate
+from rlplaybook.core.config import apply_overrides, fields_of, load_yaml, safe_yaml, to_dict, validate
 from rlplaybook.core.errors import CheckpointError, ConfigError, unknown
 from rlplaybook.envs.make import check_env_id, make_env, make_vec_env
 from rlplaybook.experiment.callbacks import Callback, CheckpointCallback, EvalCallback
 from rlplaybook.experiment.checkpoint import atomic_write_text, latest_checkpoint, load_checkpoint
 from rlplaybook.experiment.evaluation import eval_seed, evaluate
 from rlplaybook.experiment.extensions import build_extensions, extension_classes
+from rlplaybook.experiment.rundir import (
+    LOCK_NAME,
+    RunLock,
+    check_target,
+    remove_run_files,
+    remove_temp_files,
+)
 from rlplaybook.experiment.trainer import Trainer, TrainerConfig
-from rlplaybook.track.logger import STEP_KEY, Logger
+from rlplaybook.track.logger import STEP_KEY, Logger, strict_json
 
 TOP_LEVEL_KEYS = ("algo", "env")
 
@@ -60,7 +68,7 @@ def load_preset(algo: str, env_id: str) -> dict[str, Any]:
     path = resources.files("rlplaybook.presets").joinpath(algo, preset_name(env_id))
     if not path.is_file():
         return {}
-    data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    data = safe_yaml(path.read_text(encoding="utf-8"), f"preset {algo}/{preset_name(env_id)}") or {}
     return dict(data)
 
 
@@ -165,8 +173,13 @@ def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
         torch.manual_seed(spec.trainer.seed)
         np.random.seed(spec.trainer.seed % 2**32)
         random.seed(spec.trainer.seed)  # checkpointed with the others, so resume is exact
-        agent = cls(spec.agent, probe.observation_space, probe.action_space,
-                    spec.trainer.n_envs, spec.trainer.seed, total_steps=spec.trainer.total_steps)
+        try:
+            agent = cls(spec.agent, probe.observation_space, probe.action_space,
+                        spec.trainer.n_envs, spec.trainer.seed, total_steps=spec.trainer.total_steps)
+        except (MemoryError, OverflowError) as exc:  # buffers and nets are sized by the config
+            raise ConfigError(f"{spec.algo} with this config does not fit in memory ("
+                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
+                              "lower the sizes (buffer_size, n_steps, n_envs, hidden_sizes, ...)") from None
         if hasattr(agent, "bind_env"):  # HER relabels with the env's own compute_reward
             agent.bind_env(probe)
         for ext in exts:
@@ -206,24 +219,44 @@ def train(
     callbacks: Sequence[Callback] = (),
     console: bool = True,
 ) -> tuple[dict[str, Any], str]:
-    """Train `spec` into a fresh run directory; returns (summary, run_dir)."""
+    """Train `spec` into a fresh run directory; returns (summary, run_dir).
+
+    The directory must be new, empty, or (with `overwrite`) hold a run of ours and nothing
+    else (`rundir.check_target`); it is locked for the run's life."""
     run_dir = run_dir or default_run_dir(spec)
-    if os.path.exists(os.path.join(run_dir, "config.yaml")):
-        if not overwrite:
-            raise ConfigError(
-                f"run directory {run_dir!r} already holds a run; pass --overwrite to replace "
-                f"it or --resume {run_dir} to continue it"
-            )
+    replacing = check_target(run_dir, overwrite)
     extensions = build_extensions(spec)
     agent = build_agent(spec, extensions)
-    envs = make_train_envs(spec, extensions)
-    if os.path.exists(run_dir) and overwrite:
-        shutil.rmtree(run_dir)
+    created = not os.path.exists(run_dir)
     os.makedirs(run_dir, exist_ok=True)
-    atomic_write_text(os.path.join(run_dir, "config.yaml"),
-                      yaml.safe_dump(spec.to_dict(), sort_keys=False))
-    logger = Logger.for_run(run_dir, spec.trainer.tensorboard, console=console)
-    return _run(spec, agent, envs, logger, run_dir, callbacks, extensions), run_dir
+    lock = RunLock(run_dir)
+    try:
+        lock.acquire()
+        envs = make_train_envs(spec, extensions)
+    except BaseException:
+        lock.release()
+        if created:  # nothing of the run was written yet: leave no folder behind
+            _remove_empty_run_dir(run_dir)
+        raise
+    try:
+        if replacing:
+            remove_run_files(run_dir)
+        remove_temp_files(run_dir)
+        logger = Logger.for_run(run_dir, spec.trainer.tensorboard, console=console)
+        atomic_write_text(os.path.join(run_dir, "config.yaml"),
+                          yaml.safe_dump(spec.to_dict(), sort_keys=False))
+        return _run(spec, agent, envs, logger, run_dir, callbacks, extensions), run_dir
+    finally:
+        envs.close()
+        lock.release()
+
+
+def _remove_empty_run_dir(run_dir: str) -> None:
+    lock_path = os.path.join(run_dir, LOCK_NAME)
+    if os.path.isfile(lock_path) and os.listdir(run_dir) == [LOCK_NAME]:
+        os.unlink(lock_path)
+    with contextlib.suppress(OSError):
+        os.rmdir(run_dir)
 
 
 def resume(
@@ -231,23 +264,103 @@ def resume(
     total_steps: int | None = None,
     callbacks: Sequence[Callback] = (),
     console: bool = True,
+    allow_config_change: bool = False,
 ) -> tuple[dict[str, Any], str]:
-    """Continue a run from its latest checkpoint (optionally to a new step budget)."""
+    """Continue a run from its latest checkpoint, optionally to a larger step budget.
+
+    Idempotent: a finished run is left as it is (its summary.json rewritten from final.pt
+    if a crash lost it). `total_steps` may only extend the run; a config.yaml edited since
+    the checkpoint is refused unless `allow_config_change` (then recorded in metrics.jsonl)."""
     config_path = os.path.join(run_dir, "config.yaml")
     if not os.path.isfile(config_path):
         raise ConfigError(f"--resume {run_dir!r}: no config.yaml there, so it is not a run")
-    spec = resolve(config_file=config_path, flags={"total_steps": total_steps})
-    extensions = build_extensions(spec)
-    agent = build_agent(spec, extensions)
-    ckpt = load_checkpoint(latest_checkpoint(run_dir), algo=spec.algo)
-    _check_compatible(ckpt, spec)
-    agent.load_state_dict(ckpt["agent"])
-    _truncate_metrics(os.path.join(run_dir, "metrics.jsonl"), int(ckpt["steps"]))
-    envs = make_train_envs(spec, extensions)
-    if total_steps is not None:
-        atomic_write_text(config_path, yaml.safe_dump(spec.to_dict(), sort_keys=False))
-    logger = Logger.for_run(run_dir, spec.trainer.tensorboard, console=console, append=True)
-    return _run(spec, agent, envs, logger, run_dir, callbacks, extensions, ckpt["trainer"]), run_dir
+    with RunLock(run_dir):
+        removed = remove_temp_files(run_dir)
+        if removed:
+            print(f"rlplaybook: removed {len(removed)} unfinished write(s) left by a crash: "
+                  f"{', '.join(removed[:3])}", file=sys.stderr, flush=True)
+        saved = resolve(config_file=config_path)
+        ckpt_path = latest_checkpoint(run_dir)
+        ckpt = load_checkpoint(ckpt_path, algo=saved.algo)
+        done, budget = int(ckpt["steps"]), saved.trainer.total_steps
+        changes = _config_changes(ckpt.get("config", {}), saved.to_dict())
+        if changes and not allow_config_change:
+            raise ConfigError(
+                f"--resume {run_dir!r}: config.yaml was edited since the checkpoint at step {done} "
+                f"({'; '.join(changes[:5])}); undo the edit, or pass --allow-config-change to "
+                "resume with it (recorded in metrics.jsonl)")
+        target = budget if total_steps is None else total_steps
+        if target < max(done, budget if total_steps is not None else done):
+            raise ConfigError(
+                f"--resume {run_dir!r} --steps {target}: --steps may only extend a run; it is at "
+                f"step {done} of total_steps {budget}, so pass more than {max(done, budget)}")
+        finished = os.path.basename(ckpt_path) == "final.pt"
+        if finished and target == int(ckpt.get("config", {}).get("total_steps", -1)):
+            return _already_finished(run_dir, ckpt, console), run_dir
+        spec = resolve(config_file=config_path, flags={"total_steps": target})
+        extensions = build_extensions(spec)
+        agent = build_agent(spec, extensions)
+        _check_compatible(ckpt, spec)
+        load_agent_state(agent, ckpt, ckpt_path)
+        _truncate_metrics(os.path.join(run_dir, "metrics.jsonl"), done,
+                          ckpt["trainer"].get("metrics_lines"))
+        envs = make_train_envs(spec, extensions)
+        try:
+            logger = Logger.for_run(run_dir, spec.trainer.tensorboard, console=console, append=True)
+            events = {}
+            if changes:
+                events["event/config_changed"] = "; ".join(changes)
+            before = int(ckpt.get("config", {}).get("total_steps", budget))
+            if target != before:
+                events["event/extended"] = f"total_steps {before} -> {target}"
+            if target != budget:
+                atomic_write_text(config_path, yaml.safe_dump(spec.to_dict(), sort_keys=False))
+            if events:
+                logger.log(events, done)
+            return _run(spec, agent, envs, logger, run_dir, callbacks, extensions,
+                        ckpt["trainer"]), run_dir
+        finally:
+            envs.close()
+
+
+def _config_changes(before: Mapping[str, Any], after: Mapping[str, Any]) -> list[str]:
+    """'key: old -> new' for every field that differs (total_steps is the budget, which
+    --steps extends, not a change of the run)."""
+    out = []
+    for key in sorted(set(before) | set(after)):
+        if key == "total_steps":
+            continue
+        old, new = before.get(key, "(absent)"), after.get(key, "(absent)")
+        if old != new:
+            out.append(f"{key}: {old!r} -> {new!r}")
+    return out
+
+
+def _already_finished(run_dir: str, ckpt: Mapping[str, Any], console: bool) -> dict[str, Any]:
+    summary_path = os.path.join(run_dir, "summary.json")
+    summary = ckpt.get("summary")
+    try:
+        with open(summary_path, encoding="utf-8") as fh:
+            on_disk = json.load(fh)
+    except (OSError, ValueError):
+        on_disk = None
+    if on_disk is None:
+        if summary is None:
+            raise CheckpointError(f"--resume {run_dir!r}: the run is finished but summary.json is "
+                                  "missing and final.pt (an older format) does not carry it")
+        _write_summary(run_dir, dict(summary))
+        note = "; summary.json, lost in a crash, was written again from final.pt"
+    else:
+        summary, note = on_disk, ""
+    if console:
+        print(f"rlplaybook: {run_dir} is already finished at step {ckpt['steps']}; nothing to do"
+              f"{note} (--steps N with N > {ckpt['steps']} extends it)", file=sys.stderr, flush=True)
+    return dict(summary)
+
+
+def _write_summary(run_dir: str, summary: Mapping[str, Any]) -> None:
+    text = json.dumps(strict_json(dict(summary)), indent=2, allow_nan=False) + "\n"
+    atomic_write_text(os.path.join(run_dir, "summary.json"), text)
 
 
 def _run(spec, agent, envs, logger, run_dir, callbacks, extensions,
@@ -269,13 +382,15 @@ def _run(spec, agent, envs, logger, run_dir, callbacks, extensions,
         trainer.load_state_dict(trainer_state)
     try:
         summary = trainer.train()
+        for ext in extensions:
+            summary.update(ext.summary())
+        summary["memory/peak_rss_mb"] = peak_rss_mb()
+        if not trainer.interrupted:
+            trainer.save_checkpoint(final=True, summary=summary)
     finally:
         envs.close()
         logger.close()
-    for ext in extensions:
-        summary.update(ext.summary())
-    summary["memory/peak_rss_mb"] = peak_rss_mb()
-    atomic_write_text(os.path.join(run_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
+    _write_summary(run_dir, summary)
     return summary
 
 
@@ -297,20 +412,52 @@ def _check_compatible(ckpt: Mapping[str, Any], spec: RunSpec) -> None:
         raise CheckpointError(" ".join(message.split()))  # array reprs wrap: keep one line
 
 
-def _truncate_metrics(path: str, steps: int) -> None:
-    """Drop metric lines written after the checkpoint, so a resumed run has no duplicates."""
+def _truncate_metrics(path: str, steps: int, lines: int | None) -> None:
+    """Cut metrics.jsonl back to what it held when the checkpoint was written: its first
+    `lines` lines (older checkpoints: every line up to `steps`). A line in the kept part
+    that is not JSON is kept as it is and named on stderr; nothing is dropped silently."""
     if not os.path.isfile(path):
         return
-    keep = []
-    with open(path, encoding="utf-8") as fh:
-        for line in fh:
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:  # a line cut short by a crash
-                continue
-            if row.get(STEP_KEY, 0) <= steps:
-                keep.append(line if line.endswith("\n") else line + "\n")
-    atomic_write_text(path, "".join(keep))
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        all_lines = fh.readlines()
+    keep, bad = [], []
+    for number, line in enumerate(all_lines, 1):
+        try:
+            row = json.loads(line) if line.endswith("\n") else None
+        except json.JSONDecodeError:
+            row = None
+        if lines is not None:
+            if number > lines:
+                break
+        elif isinstance(row, dict) and row.get(STEP_KEY, 0) > steps:
+            continue
+        if not isinstance(row, dict):
+            if not line.endswith("\n") and number == len(all_lines):
+                continue  # the last line, cut short by the crash: not kept by any checkpoint
+            bad.append(number)
+        keep.append(line if line.endswith("\n") else line + "\n")
+    if lines is not None and len(keep) < lines:
+        print(f"rlplaybook: {path} has {len(keep)} lines but the checkpoint at step {steps} was "
+              f"written after line {lines}: the file was cut or edited; appending after it",
+              file=sys.stderr, flush=True)
+    if bad:
+        print(f"rlplaybook: {path}: line {', '.join(map(str, bad[:10]))} "
+              f"{'is' if len(bad) == 1 else 'are'} not valid JSON (kept as is)",
+              file=sys.stderr, flush=True)
+    cut = len(all_lines) - len(keep)
+    if cut:
+        atomic_write_text(path, "".join(keep))
+
+
+def load_agent_state(agent: Any, ckpt: Mapping[str, Any], path: str) -> None:
+    """Load a checkpoint's agent state; tensors of other shapes (a config whose network
+    sizes were edited) are a CheckpointError naming the first mismatch."""
+    try:
+        agent.load_state_dict(ckpt["agent"])
+    except (RuntimeError, KeyError, ValueError, TypeError, IndexError) as exc:
+        text = " ".join(str(exc).split())
+        detail = text.split("size mismatch for ", 1)[-1] if "size mismatch" in text else text
+        raise CheckpointError(f"checkpoint {path!r} does not fit this agent: {detail[:300]}") from None
 
 
 def load_run(run_dir: str, checkpoint: str | None = None) -> tuple[RunSpec, Any, dict[str, Any]]:
@@ -320,9 +467,10 @@ def load_run(run_dir: str, checkpoint: str | None = None) -> tuple[RunSpec, Any,
         raise ConfigError(f"{run_dir!r} is not a run directory (no config.yaml)")
     spec = resolve(config_file=config_path)
     agent = build_agent(spec)
-    ckpt = load_checkpoint(checkpoint or latest_checkpoint(run_dir), algo=spec.algo)
+    path = checkpoint or latest_checkpoint(run_dir)
+    ckpt = load_checkpoint(path, algo=spec.algo)
     _check_compatible(ckpt, spec)
-    agent.load_state_dict(ckpt["agent"])
+    load_agent_state(agent, ckpt, path)
     return spec, agent, ckpt
 
 

@@ -11,8 +11,8 @@ Running the same sweep again skips the trials that finished (their summary.json 
 retries the rest.
 
 Backends: `local` runs trials in a process pool sized to the cores (or `workers`); `ray`
-submits each trial as a Ray task with `cpus_per_trial` CPUs on `ray.init(address=...)` (a
-local Ray bound to 127.0.0.1, dashboard off, when no address is given).
+submits each trial as a Ray task with `cpus_per_trial` CPUs on the cluster at `address` (a
+local Ray whose every service listens on 127.0.0.1 only, dashboard off, when none is given).
 """
 
 from __future__ import annotations
@@ -266,19 +266,11 @@ def _run_local(jobs, manifest, sweep_dir, status, workers, address, cpus_per_tri
 
 
 def ray_init(address: str | None = None, num_cpus: int | None = None) -> Any:
-    """Connect to a Ray cluster, or start a local one with no dashboard (its API server stays
-    on 127.0.0.1). Ray's own gRPC services (GCS, raylet) bind the node's address whatever
-    one asks; Ray >= 2.5x protects them with a per-cluster token (RAY_AUTH_MODE)."""
-    import ray
+    """Connect to the Ray cluster at `address`, or start a local one whose every service
+    listens on 127.0.0.1 only, dashboard off (`distributed/local_ray.py`)."""
+    from rlplaybook.distributed.local_ray import ray_init as init
 
-    if ray.is_initialized():
-        return ray
-    if address:
-        ray.init(address=address, log_to_driver=False)  # the cluster's own settings apply
-    else:
-        ray.init(num_cpus=num_cpus, include_dashboard=False, dashboard_host="127.0.0.1",
-                 log_to_driver=False)
-    return ray
+    return init(address, num_cpus)
 
 
 def _run_ray(jobs, manifest, sweep_dir, status, workers, address, cpus_per_trial) -> None:

@@ -61,8 +61,9 @@ class TrainerConfig:
     tensorboard: bool = param(True, "also write TensorBoard event files to tb/")
     progress: Literal["auto", "on", "off"] = param("auto", "live progress bar (auto: on a tty)")
     torch_threads: int = param(1, "torch intra-op threads (1 is fastest for small nets)", min=1)
-    step_timeout: float = param(300.0, "seconds an async env worker may take for one step before "
-                                "the run stops with an error", min=0.0, min_exclusive=True)
+    step_timeout: float = param(300.0, "seconds an async env worker may take for one step, and a "
+                                "sync env step after SIGINT/SIGTERM, before the run stops with an "
+                                "error", min=0.0, min_exclusive=True)
     nan_patience: int = param(5, "non-finite env steps or skipped updates in a row before rolling "
                               "back to the last checkpoint", min=1)
     nan_lr_factor: float = param(0.5, "learning rates are multiplied by this on each rollback",
@@ -129,9 +130,10 @@ class Trainer:
         self._start_envs()
         obs, ep_return, ep_length = self._obs, self._ep_return, self._ep_length
         bad_env_steps = 0  # in a row
-        with StopSignals(self._on_signal):
+        with StopSignals(self._on_signal, cfg.step_timeout, lambda: self.steps, self.run_dir) as stop:
             while self.steps < cfg.total_steps and self.stop_reason is None:
                 action = agent.act(obs)
+                stop.step_at = self.steps  # a stop signal bounds a step that hangs (step_timeout)
                 try:
                     next_obs, reward, terminated, truncated, info = envs.step(action)
                 except EnvError as exc:
@@ -317,6 +319,8 @@ class Trainer:
             "python_rng": random.getstate(),
             "diagnostics": dict(self._diagnostics),
             "env_nan_count": self.env_nan_count,
+            "metrics_lines": self.logger.jsonl_lines,  # resume cuts metrics.jsonl back to these
+            "last_eval": dict(self.last_eval) if self.last_eval is not None else None,
             "env": self._env_snapshot(),
             "callbacks": {cb.state_key: cb.state_dict() for cb in self.callbacks if cb.state_key},
         }
@@ -347,13 +351,17 @@ class Trainer:
             random.setstate(_python_rng_from(state["python_rng"]))
         self._diagnostics = dict(state.get("diagnostics", {}))
         self.env_nan_count = int(state.get("env_nan_count", 0))
+        last_eval = state.get("last_eval")
+        self.last_eval = dict(last_eval) if last_eval is not None else None
         self._env_state = state.get("env", {"snapshots": None, "refused": "an older checkpoint"})
         saved = state.get("callbacks", {})
         for cb in self.callbacks:
             if cb.state_key and cb.state_key in saved:
                 cb.load_state_dict(saved[cb.state_key])
 
-    def save_checkpoint(self, final: bool = False) -> str | None:
+    def save_checkpoint(self, final: bool = False, summary: dict[str, Any] | None = None) -> str | None:
+        """A step checkpoint, or final.pt with the run's summary (so a crash before
+        summary.json is written loses nothing: resume writes it from here)."""
         if self.run_dir is None:
             return None
         folder = os.path.join(self.run_dir, "checkpoints")
@@ -365,6 +373,8 @@ class Trainer:
             "agent": self.agent.state_dict(),
             "trainer": self.state_dict(),
         }
+        if summary is not None:
+            payload["summary"] = summary
         save_checkpoint(path, payload)
         if not final:
             for old in checkpoint_files(folder)[: -self.config.keep_checkpoints]:

@@ -45,7 +45,8 @@ class BonusConfig:
                                       min=0.0, max=1.0)
     icm_feature_dim: int = param(32, "ICM feature width of phi(s)", min=1)
     rnd_output_dim: int = param(64, "RND target / predictor output width", min=1)
-    bonus_hidden_sizes: tuple[int, ...] = param((64, 64), "hidden widths of the ICM / RND networks")
+    bonus_hidden_sizes: tuple[int, ...] = param((64, 64), "hidden widths of the ICM / RND networks",
+                                                min=1, max=16384)
     bonus_lr: float = param(1e-3, "Adam learning rate of the ICM / RND networks", min=0.0,
                             min_exclusive=True)
     bonus_buffer_size: int = param(10_000, "FIFO of recent transitions the ICM / RND nets train on", min=1)

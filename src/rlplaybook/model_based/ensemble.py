@@ -42,7 +42,8 @@ class EnsembleConfig:
     """Fields of the dynamics ensemble, shared by `mpc` and `mbpo`."""
 
     ensemble_size: int = param(5, "members of the dynamics ensemble (seed: 5-7 heads)", min=1)
-    model_hidden_sizes: tuple[int, ...] = param((200, 200, 200), "hidden widths of each member")
+    model_hidden_sizes: tuple[int, ...] = param((200, 200, 200), "hidden widths of each member",
+                                                min=1, max=16384)
     model_activation: str = param("relu", "hidden activation of the model (relu, silu: PETS' swish, "
                                   "tanh, elu)")
     model_lr: float = param(1e-3, "Adam learning rate of the model", min=0.0, min_exclusive=True)

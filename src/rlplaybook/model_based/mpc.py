@@ -74,7 +74,7 @@ class MPCConfig(EnsembleConfig, PlannerConfig):
     reward: Literal["learned", "env"] = param("learned", "learned reward head, or the env's own "
                                               "(Pendulum-v1)")
     value_tail: bool = param(False, "add gamma^H V(s_H), V fitted by TD(0) on real data")
-    value_hidden_sizes: tuple[int, ...] = param((64, 64), "hidden widths of the value tail")
+    value_hidden_sizes: tuple[int, ...] = param((64, 64), "hidden widths of the value tail", min=1, max=16384)
     value_steps: int = param(500, "TD(0) gradient steps per refit of the value tail", min=1)
     value_lr: float = param(1e-3, "Adam learning rate of the value tail", min=0.0, min_exclusive=True)
     random_steps: int = param(200, "env steps of uniformly random actions before the first fit", min=1)

@@ -291,6 +291,22 @@ class AlertsBackend:
                 self._fh.write(json.dumps(alert.to_dict(), allow_nan=True) + "\n")
                 self._fh.flush()
 
+    def replay(self, rows: list[Mapping[str, Any]]) -> None:
+        """Run the rules over a resumed run's kept metrics lines, silently: the rules' running
+        state and the alerts raised so far come back exactly as an unbroken run has them, and
+        alerts.jsonl is rewritten to those (dropping any raised after the checkpoint)."""
+        quiet, path = self._print, self.path
+        self._print, self.path = (lambda line: None), None
+        try:
+            for row in rows:
+                self.write({k: v for k, v in row.items() if k != "time/steps"},
+                           int(row.get("time/steps", 0)))
+        finally:
+            self._print, self.path = quiet, path
+        if path is not None and (self.alerts or os.path.isfile(path)):
+            with open(path, "w", encoding="utf-8") as fh:
+                fh.writelines(json.dumps(a.to_dict(), allow_nan=True) + "\n" for a in self.alerts)
+
     def summary(self) -> dict[str, Any]:
         by_rule: dict[str, int] = {}
         for a in self.alerts:

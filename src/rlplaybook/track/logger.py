@@ -12,6 +12,8 @@ import time
 from collections.abc import Callable, Mapping
 from typing import IO, Any, Protocol
 
+from rlplaybook.core.failpoints import failpoint
+
 STEP_KEY = "time/steps"
 
 
@@ -28,17 +30,43 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def read_jsonl(path: str) -> list[dict[str, Any]]:
-    """Every complete JSON line of a file written by JsonlBackend-style appends; a line cut
-    short by a crash is skipped."""
+def read_jsonl(path: str, warn: bool = True) -> list[dict[str, Any]]:
+    """Every JSON object line of a file written by JsonlBackend-style appends; a line that is
+    not one (cut short by a crash, edited by hand) is skipped and named on stderr."""
     rows = []
-    with open(path, encoding="utf-8") as fh:
-        for line in fh:
+    bad = []
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for number, line in enumerate(fh, 1):
             try:
-                rows.append(json.loads(line))
+                row = json.loads(line)
             except json.JSONDecodeError:
-                continue
+                row = None
+            if isinstance(row, dict):
+                rows.append(row)
+            elif line.strip():
+                bad.append(number)
+    if bad and warn:
+        print(f"rlplaybook: {path}: skipped {len(bad)} line(s) that are not JSON objects: "
+              f"line {', '.join(map(str, bad[:10]))}{' ...' if len(bad) > 10 else ''}",
+              file=sys.stderr, flush=True)
     return rows
+
+
+def strict_json(value: Any) -> Any:
+    """`value` with NaN and +-inf as null, so json.dumps(allow_nan=False) always succeeds and
+    the file is JSON any parser reads (summary.json)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    return value
+
+
+def count_lines(path: str) -> int:
+    with open(path, "rb") as fh:
+        return sum(chunk.count(b"\n") for chunk in iter(lambda: fh.read(1 << 20), b""))
 
 
 class JsonlBackend:
@@ -47,12 +75,18 @@ class JsonlBackend:
 
     def __init__(self, path: str, mode: str = "a") -> None:
         self.path = path
+        # lines in the file: a checkpoint records it, so resume cuts the file back exactly
+        self.lines = count_lines(path) if mode == "a" and os.path.isfile(path) else 0
         self._fh: IO[str] = open(path, mode, encoding="utf-8")
 
     def write(self, metrics: Mapping[str, Any], step: int) -> None:
         row = {STEP_KEY: step, **metrics}
-        self._fh.write(json.dumps(row, allow_nan=True) + "\n")
+        line = json.dumps(row, allow_nan=True) + "\n"
+        failpoint("metrics_line", self.path, lambda: (self._fh.write(line[: len(line) // 2]),
+                                                       self._fh.flush()))
+        self._fh.write(line)
         self._fh.flush()
+        self.lines += 1
 
     def close(self) -> None:
         if not self._fh.closed:
@@ -129,6 +163,14 @@ class Logger:
 
     def add_backend(self, backend: Backend) -> None:
         self.backends.append(backend)
+
+    @property
+    def jsonl_lines(self) -> int | None:
+        """Lines in the run's metrics.jsonl so far (None: no such backend)."""
+        for backend in self.backends:
+            if isinstance(backend, JsonlBackend):
+                return backend.lines
+        return None
 
     def log(self, metrics: Mapping[str, Any], step: int) -> None:
         plain = {k: _plain(v) for k, v in metrics.items() if k != STEP_KEY}
