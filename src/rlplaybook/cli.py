@@ -59,7 +59,9 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train an agent into a run directory", formatter_class=raw,
                        epilog=train_epilog(argv) if wants_help and argv[:1] == ["train"] else None)
     p.add_argument("algo", nargs="?", help="algorithm name (see `rlplaybook list algos`)")
-    p.add_argument("--env", help="gymnasium env id")
+    p.add_argument("--env", help="gymnasium env id (`rlplaybook list envs`), module:EnvId "
+                   "(imports module first) or module:Class / module:factory (an Env subclass or "
+                   "zero-argument factory); packages that register ids: --set env_imports=pkg")
     p.add_argument("--seed", type=int, help="seed (trainer field `seed`)")
     p.add_argument("--steps", type=int, help="env steps (trainer field `total_steps`)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -245,12 +247,11 @@ def cmd_list(args: argparse.Namespace) -> int:
     if args.what == "algos":
         print("\n".join(algorithm_names()))
     elif args.what == "envs":
-        import gymnasium as gym
-
         from rlplaybook.envs.make import register_envs
+        from rlplaybook.envs.sources import listable_env_ids
 
-        register_envs()
-        print("\n".join(sorted(gym.registry)))
+        register_envs()  # ours; installed env packages (ale_py, minigrid, ...) are imported too
+        print("\n".join(listable_env_ids()))
     elif args.what == "presets":
         from importlib import resources
 

@@ -268,3 +268,51 @@ def test_wrapper_normalises_by_the_running_std_and_anneals_beta():
     assert agent.beta() == pytest.approx(0.75)  # 2 of 8 steps: linear 1 -> 0
     agent.observe(step([0.0, 0.0]))
     assert agent.bonus_rms.count == pytest.approx(4, abs=1e-3)
+
+
+# ---- counts on continuous observations (MountainCar-like: position 1.8 wide, velocity 0.14) ----
+MOUNTAIN = spaces.Box(np.array([-1.2, -0.07], np.float32), np.array([0.6, 0.07], np.float32))
+
+
+def uniform_states(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return (MOUNTAIN.low + (MOUNTAIN.high - MOUNTAIN.low) * rng.random((n, 2))).astype(np.float32)
+
+
+def test_exact_counts_of_continuous_states_warn_that_the_bonus_is_constant(capsys):
+    bonus = CountBonus(MOUNTAIN, seed=0)
+    states = uniform_states(2_400)
+    rewards = np.concatenate([bonus.reward(None, None, states[i:i + 8]) for i in range(0, 2_400, 8)])
+    assert np.all(rewards == 1.0)  # every float vector is new: r_int is the constant 1
+    err = capsys.readouterr().err
+    assert err.count("bonus=count: 2000 of the first 2000 visited states were new") == 1
+    assert "count_bins=N" in err
+
+
+def test_count_bins_count_grid_cells_over_the_bounds(capsys):
+    bonus = CountBonus(MOUNTAIN, seed=0, bins=10)
+    states = uniform_states(3_000)
+    rewards = np.concatenate([bonus.reward(None, None, states[i:i + 8]) for i in range(0, 3_000, 8)])
+    assert (bonus.counts > 0).sum() == 100  # 10 x 10 cells, each visited
+    assert rewards[-100:].max() < 0.25  # ~30 visits per cell by the end: 1/sqrt(30) = 0.18
+    corner = np.array([[-1.2, -0.07], [-1.2 + 0.179, -0.07 + 0.0139]], np.float32)  # one cell
+    keys = bonus.keys(corner)
+    assert keys[0] == keys[1]
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_count_bins_need_finite_bounds():
+    from rlplaybook.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"count_bins=8 needs a flat Box observation with finite bounds"):
+        CountBonus(spaces.Box(-np.inf, np.inf, (3,), np.float32), seed=0, bins=8)
+
+
+def test_simhash_scales_each_dimension_by_its_range():
+    bonus = SimHashBonus(MOUNTAIN, seed=0, bits=16)
+    # the same position, velocity from one end of its range to the other: codes must differ
+    slow, fast = np.array([[-0.5, -0.06]], np.float32), np.array([[-0.5, 0.06]], np.float32)
+    assert (bonus.codes(slow) != bonus.codes(fast)).sum() >= 3
+    one_hot = SimHashBonus(spaces.Box(0, 1, (6,), np.float32), seed=0, bits=16)
+    raw = np.random.default_rng(0).standard_normal((6, 16)).astype(np.float32)
+    np.testing.assert_array_equal(one_hot.projection, raw)  # a unit range: the projection is unchanged

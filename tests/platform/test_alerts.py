@@ -3,19 +3,42 @@ writes alerts.jsonl and counts them in summary.json."""
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
+import os
 
+import numpy as np
 import pytest
+from gymnasium import spaces
 
 from rlplaybook.core.errors import ConfigError
 from rlplaybook.experiment import run
-from rlplaybook.track.alerts import AlertsBackend, AlertsConfig, build_rules
+from rlplaybook.track.alerts import (
+    GAUSS_ENTROPY_0,
+    AlertsBackend,
+    AlertsConfig,
+    PolicyInfo,
+    build_rules,
+    policy_info,
+    target_variance,
+)
+
+DISCRETE = PolicyInfo("discrete")
 
 
-def feed(rows, total_steps=10_000, **cfg):
+def agent_config(**fields):
+    return type("Cfg", (), fields)
+
+
+# Hopper-v5's action space with the Hopper preset's log_std_init = -2
+HOPPER = policy_info(spaces.Box(-1.0, 1.0, (3,)), agent_config(log_std_init=-2.0, squash=False))
+
+
+def feed(rows, total_steps=10_000, policy=None, target_kl=None, **cfg):
     printed = []
-    backend = AlertsBackend(build_rules(AlertsConfig(**cfg), total_steps), None, printed.append)
+    backend = AlertsBackend(build_rules(AlertsConfig(**cfg), total_steps, policy, target_kl), None,
+                            printed.append)
     for step, row in rows:
         backend.write(row, step)
     return backend, printed
@@ -30,24 +53,121 @@ def steady(key, value, n=10, start=0, every=100):
     return [(start + i * every, {key: value}) for i in range(n)]
 
 
-def test_kl_spike():
-    rows = [(i * 100, {"ppo/approx_kl": 0.01 + 0.001 * (i % 3)}) for i in range(10)]
-    assert rules_fired(rows) == []
-    assert rules_fired(rows + [(1100, {"ppo/approx_kl": 0.05})]) == ["kl_spike"]
-    # 1.5x the median is under the 2x threshold
-    assert rules_fired(rows + [(1100, {"ppo/approx_kl": 0.016})]) == []
-    # a 3x jump of a tiny KL is below the absolute floor (alert_kl_floor=0.02): harmless
-    small = [(i * 100, {"ppo/approx_kl": 0.003}) for i in range(10)]
-    assert rules_fired(small + [(1100, {"ppo/approx_kl": 0.009})]) == []
-    assert rules_fired(small + [(1100, {"ppo/approx_kl": 0.009})], alert_kl_floor=0.0) == ["kl_spike"]
+# ---- kl_spike ------------------------------------------------------------------------------
+
+def test_kl_spike_ignores_a_healthy_runs_noise():
+    # the shipped CartPole preset: per-update KL ~0.005 that now and then jumps 4-11x to
+    # 0.02-0.05 (the old rule, 2x the median and above 0.02, raised 6 alerts on `make demo`)
+    rng = np.random.default_rng(0)
+    kls = rng.uniform(0.001, 0.01, size=300)
+    kls[::25] = [0.03, 0.047, 0.036, 0.024, 0.023, 0.053, 0.024, 0.04, 0.05, 0.03, 0.02, 0.045]
+    assert rules_fired([(i * 256, {"ppo/approx_kl": float(k)}) for i, k in enumerate(kls)]) == []
 
 
-def test_entropy_collapse_only_early():
-    assert rules_fired([(1000, {"ppo/entropy": 0.01})]) == ["entropy_collapse"]
-    assert rules_fired([(1000, {"a2c/entropy": 0.01})]) == ["entropy_collapse"]
-    assert rules_fired([(9000, {"ppo/entropy": 0.01})]) == []  # late: converged, not collapsed
-    assert rules_fired([(1000, {"ppo/entropy": 0.6})]) == []
+def test_kl_spike_fires_on_too_large_steps():
+    quiet = [(i * 100, {"ppo/approx_kl": 0.01 + 0.001 * (i % 3)}) for i in range(30)]
+    assert rules_fired(quiet + [(3100, {"ppo/approx_kl": 0.5})]) == ["kl_spike"]
+    # above the floor but under 2x the floor: not a spike by itself...
+    assert rules_fired(quiet + [(3100, {"ppo/approx_kl": 0.15})]) == []
+    # ...unless it lasts `alert_patience` updates
+    lasting = [(3100 + i * 100, {"ppo/approx_kl": 0.15}) for i in range(3)]
+    assert rules_fired(quiet + lasting) == ["kl_spike"]
+    # no history needed: lr = 0.5 on CartPole gives 92.6 nats at the first update
+    backend, printed = feed([(256, {"ppo/approx_kl": 92.6})])
+    assert [a.rule for a in backend.alerts] == ["kl_spike"]
+    assert "926.0x the floor 0.1" in printed[0]
 
+
+def test_kl_spike_in_a_loud_run_is_judged_against_its_median():
+    # KL ~1 throughout: one stretch of trouble, one alert; 1.5 is no spike against a median
+    # of 1.05, and once the KL has been quiet a jump to 5 is judged against that median
+    loud = [(i * 100, {"ppo/approx_kl": 1.0 + 0.1 * (i % 2)}) for i in range(10)]
+    backend, _ = feed(loud + [(1000, {"ppo/approx_kl": 1.5})])
+    assert [a.step for a in backend.alerts] == [0]
+    calm = [(1100, {"ppo/approx_kl": 0.05})]
+    backend, printed = feed(loud + calm + [(1200, {"ppo/approx_kl": 1.5}), (1300, {"ppo/approx_kl": 5.0})])
+    assert [a.step for a in backend.alerts] == [0, 1300]
+    assert "its running median 1.05" in printed[1]
+
+
+def test_kl_floor_from_config_and_target_kl():
+    lasting = [(i * 100, {"ppo/approx_kl": 0.15}) for i in range(3)]
+    assert rules_fired(lasting) == ["kl_spike"]
+    assert rules_fired(lasting, alert_kl_floor=0.2) == []
+    # a run that allows KL 0.1 on purpose (target_kl early stopping) is judged at 2x it
+    assert rules_fired(lasting, target_kl=0.1) == []
+    assert rules_fired(lasting, target_kl=0.01) == ["kl_spike"]  # never below alert_kl_floor
+    assert rules_fired([(i * 100, {"ppo/approx_kl": 0.25}) for i in range(3)], target_kl=0.1) == ["kl_spike"]
+
+
+# ---- entropy_collapse ----------------------------------------------------------------------
+
+def test_entropy_collapse_of_a_discrete_policy():
+    assert rules_fired([(1000, {"ppo/entropy": 0.01})], policy=DISCRETE) == ["entropy_collapse"]
+    assert rules_fired([(1000, {"a2c/entropy": 0.01})], policy=DISCRETE) == ["entropy_collapse"]
+    start = [(100, {"ppo/entropy": 0.69})]
+    assert rules_fired(start + [(9000, {"ppo/entropy": 0.01})], policy=DISCRETE) == []  # late: converged
+    assert rules_fired([(1000, {"ppo/entropy": 0.6})], policy=DISCRETE) == []
+    # healthy CartPole: log 2 falling to 0.24 by the end
+    healthy = [(i * 256, {"ppo/entropy": 0.69 - 0.45 * i / 390}) for i in range(390)]
+    assert rules_fired(healthy, total_steps=100_000, policy=DISCRETE) == []
+
+
+def test_a_gaussian_policy_is_judged_against_its_initial_entropy():
+    # Hopper's preset: std 0.135 from the start, H = 3 (1.419 - 2) = -1.74 nats, which the old
+    # absolute rule (H < 0.05) called a collapse at the first update. Healthy: std -30%.
+    assert HOPPER.kind == "gaussian" and HOPPER.dims == 3 and HOPPER.action_range == pytest.approx(2.0)
+    h0 = HOPPER.initial_entropy
+    assert h0 == pytest.approx(3 * (GAUSS_ENTROPY_0 - 2.0)) and h0 < 0.05
+    healthy = [(512 * (i + 1), {"ppo/entropy": h0 + 3 * math.log(1 - 0.3 * i / 100)}) for i in range(100)]
+    assert rules_fired(healthy, total_steps=1_000_000, policy=HOPPER) == []
+    # collapse: the std shrinks 20x (3 nats per dimension) within the first 25%
+    collapsing = [(512 * (i + 1), {"ppo/entropy": h0 - 3 * 3.0 * i / 50}) for i in range(51)]
+    backend, printed = feed(collapsing, total_steps=1_000_000, policy=HOPPER)
+    assert [a.rule for a in backend.alerts] == ["entropy_collapse"]
+    assert "nats per action dimension" in printed[0]
+    # the first logged value may already be collapsed (a huge lr): the entropy at init,
+    # from log_std_init, is the reference
+    assert rules_fired([(512, {"ppo/entropy": h0 - 3 * 2.5})], total_steps=1_000_000,
+                       policy=HOPPER) == ["entropy_collapse"]
+    # the same fall late in training is convergence
+    late = [(512, {"ppo/entropy": h0}), (900_000, {"ppo/entropy": -12.0})]
+    assert rules_fired(late, total_steps=1_000_000, policy=HOPPER) == []
+    assert rules_fired(collapsing, total_steps=1_000_000, policy=HOPPER, alert_entropy_drop=5.0) == []
+
+
+def test_a_gaussian_std_that_is_a_sliver_of_the_action_range():
+    # log_std_init = -6 on Pendulum (torque in [-2, 2]): std 0.0025, 0.06% of the range from
+    # the first update on (no fall to see). The first update is judged even when the run's
+    # early window (25% of 8192 steps) ends before it.
+    tiny = policy_info(spaces.Box(-2.0, 2.0, (1,)), agent_config(log_std_init=-6.0))
+    h = tiny.initial_entropy
+    assert h == pytest.approx(GAUSS_ENTROPY_0 - 6.0)
+    backend, printed = feed([(4096, {"ppo/entropy": h})], total_steps=8192, policy=tiny)
+    assert [a.rule for a in backend.alerts] == ["entropy_collapse"]
+    assert "0.062% of the action range 4" in printed[0] and "the first update" in printed[0]
+    assert rules_fired([(4096, {"ppo/entropy": h})], total_steps=8192, policy=tiny,
+                       alert_entropy_std_frac=0.0) == []
+    # log_std_init = -2 there: std 0.135, 3.4% of the range: fine
+    ok = policy_info(spaces.Box(-2.0, 2.0, (1,)), agent_config(log_std_init=-2.0))
+    assert rules_fired([(4096, {"ppo/entropy": ok.initial_entropy})], total_steps=8192, policy=ok) == []
+
+
+def test_policy_info_of_spaces():
+    assert policy_info(spaces.Discrete(4)).kind == "discrete"
+    assert policy_info(spaces.MultiDiscrete([2, 3])).kind == "discrete"
+    unbounded = policy_info(spaces.Box(-np.inf, np.inf, (2, 3)))
+    assert unbounded.kind == "gaussian" and unbounded.dims == 6 and unbounded.action_range is None
+    assert unbounded.initial_entropy is None  # no agent config: the first value is the reference
+    squashed = policy_info(spaces.Box(-1, 1, (2,)), agent_config(log_std_init=0.0, squash=True))
+    assert squashed.initial_entropy is None  # tanh changes the entropy: no closed form
+    assert policy_info(None).kind is None
+    # unknown kind: only the relative drop, as if one dimension
+    assert rules_fired([(100, {"ppo/entropy": -3.0})]) == []
+    assert rules_fired([(100, {"ppo/entropy": 1.0}), (200, {"ppo/entropy": -2.0})]) == ["entropy_collapse"]
+
+
+# ---- the other persistent and spike rules --------------------------------------------------
 
 def test_clip_fraction_near_zero_or_one_for_several_updates():
     assert rules_fired(steady("ppo/clip_fraction", 0.0, n=3)) == ["clip_fraction"]
@@ -90,11 +210,54 @@ def test_dreamer_kl_collapse():
     assert rules_fired(steady("dreamer/kl", 1.2, n=10)) == []
 
 
-def test_negative_explained_variance():
-    assert rules_fired(steady("explained_variance", -0.3, n=3)) == ["negative_ev"]
-    assert rules_fired(steady("explained_variance", -0.3, n=2) + steady("explained_variance", 0.4, n=5,
-                                                                        start=300)) == []
+# ---- negative_ev ---------------------------------------------------------------------------
 
+def ev_rows(evs, adv_std=1.0, start=0, every=256):
+    return [(start + i * every, {"explained_variance": ev, "adv/std": adv_std}) for i, ev in enumerate(evs)]
+
+
+def test_negative_explained_variance():
+    warm = ev_rows([0.5] * 10)
+    assert rules_fired(warm + ev_rows([-0.3] * 3, start=2560)) == ["negative_ev"]
+    assert rules_fired(warm + ev_rows([-0.3] * 2 + [0.4] * 5, start=2560)) == []
+    # a critic that never trains (vf_coef = 0): EV just under 0 from the start, targets varying
+    dead = ev_rows([-0.02 - 0.01 * (i % 3) for i in range(20)])
+    backend, printed = feed(dead)
+    assert [a.step for a in backend.alerts] == [12 * 256]  # after the 10-update warm-up
+    assert "value-target variance 0.98" in printed[0]
+
+
+def test_negative_ev_ignored_early_and_when_targets_are_near_constant():
+    # the first updates: random critic, moving targets (make demo: negative at steps 512-1280)
+    early = ev_rows([0.04, -0.14, -0.4, -0.3, -0.31, 0.04, 0.14, 0.27])
+    assert rules_fired(early) == []
+    assert rules_fired(early, alert_ev_warmup=0) == ["negative_ev"]
+    # converged CartPole: every episode reaches the 500-step limit and the returns are ~constant,
+    # Var[targets] ~1e-6 against a peak ~200: EV swings to -2 and back, noise
+    learning = ev_rows([0.9] * 20, adv_std=4.0)  # Var[R] = 16 / 0.1 = 160
+    converged = ev_rows([-0.5, -2.0, -0.9, 0.3, -1.2, -0.8, -0.4] * 10, adv_std=0.0015, start=20 * 256)
+    assert rules_fired(learning + converged) == []
+    assert rules_fired(learning + converged, alert_ev_var_frac=0.0) == ["negative_ev"]
+    # the same negative EV with targets as spread as before: alerts
+    assert rules_fired(learning + ev_rows([-0.5] * 3, adv_std=5.0, start=20 * 256)) == ["negative_ev"]
+    # without adv/std (REINFORCE) the variance is unknown: judged after the warm-up
+    assert rules_fired(steady("explained_variance", -0.3, n=12)) == []
+    assert rules_fired(steady("explained_variance", -0.3, n=13)) == ["negative_ev"]
+
+
+def test_target_variance_from_rollout_statistics():
+    rng = np.random.default_rng(1)
+    returns = rng.normal(5.0, 3.0, 1000)
+    values = returns + rng.normal(0.0, 4.0, 1000)  # a poor critic: EV < 0
+    adv = returns - values  # GAE: R = A + V
+    ev = 1.0 - np.var(returns - values) / np.var(returns)
+    assert ev < 0
+    assert target_variance({"adv/std": float(adv.std())}, float(ev)) == pytest.approx(np.var(returns), rel=1e-9)
+    assert target_variance({"value/target_var": 2.5, "adv/std": 9.0}, -1.0) == 2.5  # logged wins
+    assert target_variance({}, -1.0) is None
+
+
+# ---- the backend -----------------------------------------------------------------------------
 
 def test_any_nan():
     assert rules_fired([(100, {"ppo/policy_loss": math.nan})]) == ["nan"]
@@ -106,7 +269,7 @@ def test_one_alert_per_stretch_of_trouble_and_rearm():
     trouble = steady("explained_variance", -0.5, n=8)
     healthy = steady("explained_variance", 0.5, n=2, start=800)
     again = steady("explained_variance", -0.5, n=3, start=1000)
-    backend, printed = feed(trouble + healthy + again)
+    backend, printed = feed(trouble + healthy + again, alert_ev_warmup=0)
     assert [a.rule for a in backend.alerts] == ["negative_ev", "negative_ev"]
     assert [a.step for a in backend.alerts] == [200, 1200]
     assert len(printed) == 2 and printed[0].startswith("ALERT [negative_ev] step 200:")
@@ -119,29 +282,65 @@ def test_thresholds_come_from_the_config():
     assert rules_fired(rows, alert_patience=4) == []
 
 
+def test_real_ppo_streams():
+    """The rules' keys from two real PPO CartPole-v1 runs (rounded to 5 digits): the `make
+    demo` preset at seed 1 (greedy return 500; the old rules raised 14 negative_ev and 1
+    kl_spike on it) and the same preset with lr=0.5 (greedy return 53 after 30k steps)."""
+    path = os.path.join(os.path.dirname(__file__), "data", "ppo_alert_streams.json.gz")
+    with gzip.open(path, "rt", encoding="utf-8") as fh:
+        streams = json.load(fh)
+
+    def by_rule(rows, total_steps):
+        backend, _ = feed([(r["time/steps"], r) for r in rows], total_steps=total_steps, policy=DISCRETE)
+        return backend.summary()["alerts/by_rule"]
+
+    assert len(streams["ppo_cartpole_demo_s1"]) == 390
+    assert by_rule(streams["ppo_cartpole_demo_s1"], 100_000) == {}
+    broken = by_rule(streams["ppo_cartpole_lr0.5"], 30_000)
+    assert broken["entropy_collapse"] == 1 and broken["kl_spike"] >= 10 and broken["clip_fraction"] >= 1
+
+
 @pytest.mark.parametrize("key,value", [("alert_kl_spike_factor", "0.5"), ("alert_early_frac", "1.5"),
-                                       ("alert_patience", "0"), ("alerts", "maybe")])
+                                       ("alert_patience", "0"), ("alerts", "maybe"),
+                                       ("alert_kl_floor", "-0.1"), ("alert_ev_warmup", "-1"),
+                                       ("alert_ev_var_frac", "1.5"), ("alert_entropy_drop", "-1"),
+                                       ("alert_entropy_std_frac", "x")])
 def test_bad_alert_settings_are_config_errors(key, value):
     with pytest.raises(ConfigError, match=key):
         run.resolve("random", "CartPole-v1", sets={key: value})
 
 
+# ---- real runs -----------------------------------------------------------------------------
+
 def test_a_real_run_writes_alerts_and_summary(tmp_path):
-    # a tiny entropy floor set above the random policy's own entropy: never met, so it
-    # does not alert; the NaN rule is exercised on the metrics the run really logs
+    # a discrete entropy floor set above the policy's own entropy (log 2 = 0.693 < 5.0)
     spec = run.resolve("ppo", "CartPole-v1", sets={"n_envs": 2, "n_steps": 64, "eval_episodes": 2,
                                                    "alert_entropy_min": 5.0, "progress": "off",
                                                    "tensorboard": False},
                        flags={"total_steps": 512})
     summary, run_dir = run.train(spec, str(tmp_path / "r"), console=False)
     lines = [json.loads(x) for x in open(f"{run_dir}/alerts.jsonl")]
-    # log(2) = 0.693 < 5.0 from the first update on: one stretch of trouble, one alert
+    # below the floor from the first update on: one stretch of trouble, one alert
     assert [a["rule"] for a in lines].count("entropy_collapse") == 1
     assert lines[0]["time/steps"] == 128 and lines[0]["key"] == "ppo/entropy"
     assert summary["alerts/count"] == len(lines)
     assert summary["alerts/by_rule"]["entropy_collapse"] == 1
     assert json.load(open(f"{run_dir}/summary.json"))["alerts/count"] == len(lines)
     assert summary["memory/peak_rss_mb"] > 50 and summary["time/wall_clock"] > 0 and summary["time/fps"] > 0
+
+
+@pytest.mark.parametrize("log_std_init,fired", [(-2.0, []), (-6.0, ["entropy_collapse"])])
+def test_a_real_gaussian_run_judges_entropy_by_its_action_space(tmp_path, log_std_init, fired):
+    # the extension learns the action space (Pendulum: Box(-2, 2, (1,))) from the agent it is
+    # built with, and the initial entropy from log_std_init
+    spec = run.resolve("ppo", "Pendulum-v1", sets={"n_envs": 1, "n_steps": 64, "batch_size": 32,
+                                                   "n_epochs": 1, "eval_episodes": 1, "progress": "off",
+                                                   "tensorboard": False, "log_std_init": log_std_init},
+                       flags={"total_steps": 256})
+    summary, run_dir = run.train(spec, str(tmp_path / "r"), console=False)
+    entropy = [json.loads(x)["ppo/entropy"] for x in open(f"{run_dir}/metrics.jsonl") if "ppo/entropy" in x]
+    assert len(entropy) == 4 and max(entropy) < 0.05  # the old absolute rule fired on both
+    assert [r for r in summary.get("alerts/by_rule", {}) if r == "entropy_collapse"] == fired
 
 
 def test_alerts_off_writes_nothing(tmp_path):

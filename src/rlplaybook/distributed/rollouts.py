@@ -288,14 +288,13 @@ def train_distributed(spec: Any, run_dir: str, workers: int, envs_per_worker: in
                       address: str | None = None, console: bool = False) -> dict[str, Any]:
     """Train to `spec.trainer.total_steps` with Ray runners; writes metrics.jsonl, final
     evaluation and final.pt like an ordinary run, so `rlplaybook eval/report/compare` read it."""
-    import json
 
     import yaml
 
     from rlplaybook.experiment.checkpoint import atomic_write_text, save_checkpoint
     from rlplaybook.experiment.evaluation import eval_seed, evaluate
     from rlplaybook.experiment.extensions import build_extensions
-    from rlplaybook.experiment.run import _checkpoint_meta, peak_rss_mb
+    from rlplaybook.experiment.run import _checkpoint_meta, _write_summary, peak_rss_mb
     from rlplaybook.track.logger import Logger
 
     trainer = make_distributed(spec, workers, envs_per_worker, address)
@@ -346,16 +345,16 @@ def train_distributed(spec: Any, run_dir: str, workers: int, envs_per_worker: in
                "memory/peak_rss_mb": peak_rss_mb()}
     for ext in extensions:
         summary.update(ext.summary())
-    atomic_write_text(os.path.join(run_dir, "summary.json"), json.dumps(summary, indent=2) + "\n")
+    _write_summary(run_dir, summary)
     return summary
 
 
 def train_on_ray(spec: Any, run_dir: str | None, workers: int, address: str | None = None,
                  overwrite: bool = False) -> tuple[dict[str, Any], str]:
-    """`rlplaybook train ... --ray-workers W`: the run's n_envs split over W runners."""
-    import shutil
-
+    """`rlplaybook train ... --ray-workers W`: the run's n_envs split over W runners, into a
+    run directory owned and locked by the same rules as a local run (experiment/rundir.py)."""
     from rlplaybook.experiment.run import default_run_dir
+    from rlplaybook.experiment.rundir import RunLock, check_target, remove_run_files
 
     if workers < 1:
         raise ConfigError(f"--ray-workers {workers} must be at least 1")
@@ -365,16 +364,16 @@ def train_on_ray(spec: Any, run_dir: str | None, workers: int, address: str | No
                           "multiple of the workers")
     check_distributable(spec)
     run_dir = run_dir or default_run_dir(spec)
-    if os.path.exists(os.path.join(run_dir, "config.yaml")):
-        if not overwrite:
-            raise ConfigError(f"run directory {run_dir!r} already holds a run; pass --overwrite "
-                              "to replace it")
-        shutil.rmtree(run_dir)
+    replacing = check_target(run_dir, overwrite)
     import ray
 
+    os.makedirs(run_dir, exist_ok=True)
     started_here = not ray.is_initialized()
     try:
-        return train_distributed(spec, run_dir, workers, n_envs // workers, address), run_dir
+        with RunLock(run_dir):
+            if replacing:
+                remove_run_files(run_dir)
+            return train_distributed(spec, run_dir, workers, n_envs // workers, address), run_dir
     finally:
         if started_here:
             ray.shutdown()

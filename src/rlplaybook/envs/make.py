@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import multiprocessing
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -19,6 +19,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.async_vector_env import AsyncState
 
 from rlplaybook.core.errors import EnvError, unknown
+from rlplaybook.envs.sources import USER_NAMESPACE
 
 OUR_ENVS = {
     "rlplaybook/GridWorld-v0": ("rlplaybook.envs.gridworld:GridWorldEnv", 200),
@@ -45,20 +46,41 @@ def register_envs() -> None:
     register_probes()
 
 
-def check_env_id(env_id: str) -> None:
+def check_env_id(env_id: str, env_imports: Sequence[str] = (), python_only: str = "") -> str:
+    """The registry id `env_id` names (a registered id, `module:EnvId`, `module:Class`, a
+    Python object's generated id), after importing `env_imports`; EnvError if none
+    (envs/sources.py)."""
+    from rlplaybook.envs.sources import resolve_env_id
+
     register_envs()
-    if env_id not in gym.registry:
-        raise EnvError(unknown("env id", env_id, gym.registry.keys(), limit=12))
+    return resolve_env_id(env_id, env_imports, python_only)
 
 
 def make_env(
-    env_id: str, env_kwargs: dict[str, Any] | None = None, frame_stack: int = 1, **make_kwargs
+    env_id: str,
+    env_kwargs: dict[str, Any] | None = None,
+    frame_stack: int = 1,
+    *,
+    env_imports: Sequence[str] = (),
+    env_wrappers: Sequence[Any] = (),
+    drop_obs_keys: Sequence[str] = (),
+    **make_kwargs,
 ) -> gym.Env:
-    check_env_id(env_id)
+    """gym.make, then `drop_obs_keys`, then `env_wrappers` in order, then `frame_stack`."""
+    from rlplaybook.envs import sources
+
+    gym_id = check_env_id(env_id, env_imports)
     try:
-        env = gym.make(env_id, **(env_kwargs or {}), **make_kwargs)
+        env = gym.make(gym_id, **(env_kwargs or {}), **make_kwargs)
     except (TypeError, ValueError) as exc:  # a bad keyword or value reaches the env's __init__
         raise EnvError(f"env {env_id!r} rejected env_kwargs {env_kwargs!r}: {exc}") from None
+    except (gym.error.DependencyNotInstalled, ImportError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise EnvError(f"env {env_id!r} cannot be made here: {first}") from None
+    if drop_obs_keys:
+        env = sources.drop_obs_keys(env, drop_obs_keys, env_id)
+    if env_wrappers:
+        env = sources.apply_wrappers(env, env_wrappers, env_id)
     if frame_stack > 1:
         from rlplaybook.envs.wrappers import FrameStack
 
@@ -78,6 +100,9 @@ def make_vec_env(
     frame_stack: int = 1,
     wrap: Callable[[gym.Env, int], gym.Env] | None = None,
     step_timeout: float | None = None,
+    env_imports: Sequence[str] = (),
+    env_wrappers: Sequence[Any] = (),
+    drop_obs_keys: Sequence[str] = (),
 ) -> gym.vector.VectorEnv:
     """n_envs copies of env_id in one Sync- or AsyncVectorEnv with SAME_STEP autoreset.
 
@@ -87,14 +112,22 @@ def make_vec_env(
     Every sub-env sits in an `EnvSlot` (errors name the env index and step; plain-data
     snapshots for exact resume); an async worker that dies or hangs past `step_timeout`
     seconds stops the run with an EnvError instead of a hang."""
-    check_env_id(env_id)
+    gym_id = check_env_id(env_id, env_imports)
     if vectorization not in ("sync", "async"):
         raise EnvError(unknown("vectorization", vectorization, ["sync", "async"]))
     limit = {}
-    if default_time_limit is not None and gym.spec(env_id).max_episode_steps is None:
+    if default_time_limit is not None and gym.spec(gym_id).max_episode_steps is None:
         limit["max_episode_steps"] = default_time_limit
+    options = {"env_imports": tuple(env_imports), "env_wrappers": tuple(env_wrappers),
+               "drop_obs_keys": tuple(drop_obs_keys)}
+    # a Python object's registration travels with the env factories, so a spawned async
+    # worker (a fresh interpreter) can build it too; everything else it re-imports by name
+    carried = gym.spec(gym_id) if gym_id.startswith(USER_NAMESPACE + "/") else None
+
     def build(index: int) -> gym.Env:
-        env = make_env(env_id, env_kwargs, frame_stack, **limit)
+        if carried is not None and carried.id not in gym.registry:
+            gym.registry[carried.id] = carried
+        env = make_env(env_id, env_kwargs, frame_stack, **options, **limit)
         return EnvSlot(wrap(env, index) if wrap is not None else env, index, env_id)
 
     build(0).close()  # fail here, not in a worker

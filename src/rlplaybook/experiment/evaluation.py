@@ -3,7 +3,7 @@ run sees the same start states and differences between evaluations are the agent
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -30,12 +30,18 @@ def evaluate(
     frame_stack: int = 1,
     wrap: Callable[[Any, int], Any] | None = None,
     prefix: str = "eval",
+    env_imports: Sequence[str] = (),
+    env_wrappers: Sequence[Any] = (),
+    drop_obs_keys: Sequence[str] = (),
 ) -> dict[str, float]:
-    """Greedy episodes; metrics under `prefix/` (held-out evaluations use their own)."""
+    """Greedy episodes; metrics under `prefix/` (held-out evaluations use their own).
+    `env_imports`, `env_wrappers`, `drop_obs_keys`: the run's trainer fields of those names
+    (`envs.sources.env_options(cfg)`), so the evaluation env is built like the training one."""
     k = min(episodes, max_parallel)
     quota = np.array([episodes // k + (i < episodes % k) for i in range(k)])
     envs = make_vec_env(env_id, k, env_kwargs, default_time_limit=EVAL_TIME_LIMIT,
-                        frame_stack=frame_stack, wrap=wrap)
+                        frame_stack=frame_stack, wrap=wrap, env_imports=env_imports,
+                        env_wrappers=env_wrappers, drop_obs_keys=drop_obs_keys)
     try:
         obs, _ = envs.reset(seed=seed)
         returns: list[float] = []

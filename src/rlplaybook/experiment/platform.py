@@ -12,7 +12,7 @@ from typing import Any, Literal
 
 from rlplaybook.core.config import param
 from rlplaybook.experiment.extensions import Extension
-from rlplaybook.track.alerts import AlertsBackend, AlertsConfig, build_rules
+from rlplaybook.track.alerts import AlertsBackend, AlertsConfig, build_rules, policy_info
 from rlplaybook.track.logger import read_jsonl
 
 
@@ -69,11 +69,37 @@ class AlertsExtension(Extension):
     def __init__(self, config: AlertsConfig, spec: Any) -> None:
         super().__init__(config, spec)
         self.backend: AlertsBackend | None = None
+        self.action_space: Any = None
+
+    def wrap_agent(self, agent: Any, obs_space: Any, action_space: Any) -> Any:
+        self.action_space = action_space  # the entropy rule judges by the policy's kind
+        return agent
+
+    def _action_space(self) -> Any:
+        if self.action_space is not None:
+            return self.action_space
+        # Ray runs build their agents without extensions: read the space off a probe env
+        from rlplaybook.envs.make import make_env
+
+        trainer = self.spec.trainer
+        try:
+            from rlplaybook.envs.sources import env_options
+
+            env = make_env(self.spec.env, trainer.env_kwargs, trainer.frame_stack, **env_options(trainer))
+        except Exception:  # any failure: an unknown kind only narrows the entropy rule
+            return None
+        try:
+            return env.action_space
+        finally:
+            env.close()
 
     def backends(self, run_dir: str) -> list[Any]:
         print_fn = None if self.config.alert_print else (lambda line: None)
-        self.backend = AlertsBackend(build_rules(self.config, self.spec.trainer.total_steps), run_dir,
-                                     print_fn)
+        agent_config = self.spec.agent
+        policy = policy_info(self._action_space(), agent_config)
+        rules = build_rules(self.config, self.spec.trainer.total_steps, policy,
+                            getattr(agent_config, "target_kl", None))
+        self.backend = AlertsBackend(rules, run_dir, print_fn)
         metrics = os.path.join(run_dir, "metrics.jsonl")
         if os.path.isfile(metrics) and os.path.getsize(metrics):  # a resumed run
             self.backend.replay(read_jsonl(metrics, warn=False))

@@ -15,8 +15,9 @@ import random
 import re
 import sys
 import time
+import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from typing import Any
 
@@ -28,6 +29,14 @@ from rlplaybook.algos.registry import get_algorithm
 from rlplaybook.core.config import apply_overrides, fields_of, load_yaml, safe_yaml, to_dict, validate
 from rlplaybook.core.errors import CheckpointError, ConfigError, unknown
 from rlplaybook.envs.make import check_env_id, make_env, make_vec_env
+from rlplaybook.envs.sources import (
+    bind_env,
+    check_obs_space,
+    env_options,
+    env_source,
+    parse_wrappers,
+    required_imports,
+)
 from rlplaybook.experiment.callbacks import Callback, CheckpointCallback, EvalCallback
 from rlplaybook.experiment.checkpoint import atomic_write_text, latest_checkpoint, load_checkpoint
 from rlplaybook.experiment.evaluation import eval_seed, evaluate
@@ -43,6 +52,10 @@ from rlplaybook.experiment.trainer import Trainer, TrainerConfig
 from rlplaybook.track.logger import STEP_KEY, Logger, strict_json
 
 TOP_LEVEL_KEYS = ("algo", "env")
+
+
+class EnvReloadWarning(UserWarning):
+    """The run's env is a Python object that only this process can rebuild."""
 
 
 @dataclass
@@ -74,11 +87,17 @@ def load_preset(algo: str, env_id: str) -> dict[str, Any]:
 
 def resolve(
     algo: str | None = None,
-    env: str | None = None,
+    env: Any = None,
     config_file: str | None = None,
     sets: Mapping[str, Any] | None = None,
     flags: Mapping[str, Any] | None = None,
 ) -> RunSpec:
+    """The run's full config from its layers, validated (env id, imports, wrappers included).
+
+    `env` is an id string (`CartPole-v1`, `module:EnvId`, `module:Class`) or, from Python, a
+    gymnasium.Env subclass, an Env instance or a zero-argument factory (envs/sources.py: an
+    importable class or factory is recorded as `module:QualName`; anything else can only be
+    rebuilt in Python, which `env_python_only` records and a warning says)."""
     file_data = load_yaml(config_file) if config_file else {}
     file_algo, file_env = file_data.pop("algo", None), file_data.pop("env", None)
     if algo and file_algo and algo != file_algo:
@@ -87,10 +106,11 @@ def resolve(
     if not algo:
         raise ConfigError("no algorithm given: name one, e.g. `rlplaybook train ppo --env ...`")
     cls = get_algorithm(algo)
-    env = env or file_env
-    if not env:
+    env = env if env is not None else file_env
+    if env is None or (isinstance(env, str) and not env):
         raise ConfigError("no env given: pass --env ENV_ID (see `rlplaybook list envs`)")
-    check_env_id(env)
+    env, python_only = env_source(env)  # a Python object is registered under a generated id
+    preset_env = env.partition(":")[2] if ":" in env else env  # presets are named by the id
 
     trainer_fields, agent_fields = fields_of(TrainerConfig), fields_of(cls.Config)
     clash = set(trainer_fields) & set(agent_fields)
@@ -104,7 +124,7 @@ def resolve(
             section_of[name] = key
     layers = [
         ("algorithm defaults", getattr(cls, "trainer_defaults", {})),
-        (f"preset {algo}/{preset_name(env)}", load_preset(algo, env)),
+        (f"preset {algo}/{preset_name(preset_env)}", load_preset(algo, preset_env)),
         (f"config file {config_file}", file_data),
         ("--set", dict(sets or {})),
         ("command-line flags", {k: v for k, v in (flags or {}).items() if v is not None}),
@@ -127,7 +147,20 @@ def resolve(
                     unknown(f"config key (from {source}) for {algo}", key,
                             [*trainer_fields, *agent_fields, *section_of])
                 )
+    if python_only:
+        trainer_values["env_python_only"] = python_only
     trainer = validate(apply_overrides(TrainerConfig(), trainer_values))
+    imports = required_imports(env, trainer.env_imports)  # ALE/... -> ale_py, recorded
+    if imports != trainer.env_imports:
+        trainer = replace(trainer, env_imports=imports)
+    check_env_id(env, trainer.env_imports, trainer.env_python_only)
+    parse_wrappers(trainer.env_wrappers)  # bad entries: ConfigError now, not in a worker
+    if python_only:
+        warnings.warn(f"rlplaybook: this run's env is {python_only}; config.yaml records it as "
+                      f"{env!r}, so `rlplaybook eval`, `train --resume` and sweeps in another process "
+                      "cannot rebuild it: reload it in Python with the same env passed again "
+                      "(rlplaybook.load(RUN_DIR, env=...)), or define the Env class or factory at "
+                      "module level in an importable module", EnvReloadWarning, stacklevel=2)
     agent_cfg = validate(apply_overrides(cls.Config(), agent_values))
     sections = {key: validate(apply_overrides(cfg_cls(), section_values[key]))
                 for key, cfg_cls in section_classes.items()}
@@ -154,7 +187,15 @@ def env_wrap(spec: RunSpec, training: bool, extensions: Sequence[Any] | None = N
 def make_train_envs(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
     return make_vec_env(spec.env, spec.trainer.n_envs, spec.trainer.env_kwargs,
                         spec.trainer.vectorization, frame_stack=spec.trainer.frame_stack,
-                        wrap=env_wrap(spec, True, extensions), step_timeout=spec.trainer.step_timeout)
+                        wrap=env_wrap(spec, True, extensions), step_timeout=spec.trainer.step_timeout,
+                        **env_options(spec.trainer))
+
+
+def make_single_env(spec: RunSpec) -> Any:
+    """One env built as the run builds each of its envs (imports, wrappers, dropped keys,
+    frame stack), without the extensions' wrappers."""
+    return make_env(spec.env, spec.trainer.env_kwargs, spec.trainer.frame_stack,
+                    **env_options(spec.trainer))
 
 
 def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
@@ -162,11 +203,12 @@ def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
     wrap it in the enabled extensions' agent wrappers."""
     cls = get_algorithm(spec.algo)
     exts = build_extensions(spec) if extensions is None else extensions
-    probe = make_env(spec.env, spec.trainer.env_kwargs, spec.trainer.frame_stack)
+    probe = make_single_env(spec)
     wrap = env_wrap(spec, True, exts)
-    if wrap is not None:
-        probe = wrap(probe, 0)
     try:
+        if wrap is not None:
+            probe = wrap(probe, 0)
+        check_obs_space(probe.observation_space, spec.env)  # Text keys: name the way out
         cls.check_spaces(probe.observation_space, probe.action_space)
         # thread count first: initialisation results depend on it, not only speed
         torch.set_num_threads(spec.trainer.torch_threads)
@@ -205,7 +247,7 @@ def _checkpoint_meta(spec: RunSpec) -> dict[str, Any]:
 
 def spaces_signature(spec: RunSpec) -> str:
     """The env's observation and action spaces as text: a checkpoint only fits the same."""
-    env = make_env(spec.env, spec.trainer.env_kwargs, spec.trainer.frame_stack)
+    env = make_single_env(spec)
     try:
         return f"{env.observation_space!r} -> {env.action_space!r}"
     finally:
@@ -460,11 +502,17 @@ def load_agent_state(agent: Any, ckpt: Mapping[str, Any], path: str) -> None:
         raise CheckpointError(f"checkpoint {path!r} does not fit this agent: {detail[:300]}") from None
 
 
-def load_run(run_dir: str, checkpoint: str | None = None) -> tuple[RunSpec, Any, dict[str, Any]]:
-    """(spec, agent with trained weights, checkpoint) for a finished or running run."""
+def load_run(run_dir: str, checkpoint: str | None = None,
+             env: Any = None) -> tuple[RunSpec, Any, dict[str, Any]]:
+    """(spec, agent with trained weights, checkpoint) for a finished or running run.
+
+    `env`: the Python object a Python-only run was trained on (`env_python_only`), bound to
+    the run's recorded env id for this process (then `resume` and `evaluate_run` work too)."""
     config_path = os.path.join(run_dir, "config.yaml")
     if not os.path.isfile(config_path):
         raise ConfigError(f"{run_dir!r} is not a run directory (no config.yaml)")
+    if env is not None:
+        bind_run_env(run_dir, env)
     spec = resolve(config_file=config_path)
     agent = build_agent(spec)
     path = checkpoint or latest_checkpoint(run_dir)
@@ -474,12 +522,22 @@ def load_run(run_dir: str, checkpoint: str | None = None) -> tuple[RunSpec, Any,
     return spec, agent, ckpt
 
 
+def bind_run_env(run_dir: str, env: Any) -> None:
+    """Register `env` as the env recorded in `run_dir`'s config.yaml (for this process)."""
+    data = load_yaml(os.path.join(run_dir, "config.yaml"))
+    recorded = data.get("env")
+    if not isinstance(recorded, str):
+        raise ConfigError(f"{run_dir!r}: config.yaml names no env")
+    bind_env(recorded, env)
+
+
 def evaluate_run(run_dir: str, episodes: int | None = None,
-                 checkpoint: str | None = None) -> dict[str, Any]:
+                 checkpoint: str | None = None, env: Any = None) -> dict[str, Any]:
     """Reload the saved agent and evaluate it greedily on the run's evaluation seeds."""
-    spec, agent, ckpt = load_run(run_dir, checkpoint)
+    spec, agent, ckpt = load_run(run_dir, checkpoint, env)
     result = evaluate(agent, spec.env, episodes or spec.trainer.eval_episodes,
                       seed=eval_seed(spec.trainer.seed), env_kwargs=spec.trainer.env_kwargs,
-                      frame_stack=spec.trainer.frame_stack, wrap=env_wrap(spec, False))
+                      frame_stack=spec.trainer.frame_stack, wrap=env_wrap(spec, False),
+                      **env_options(spec.trainer))
     result["time/steps"] = int(ckpt["steps"])
     return result

@@ -56,6 +56,16 @@ class TrainerConfig:
     keep_checkpoints: int = param(3, "step checkpoints kept on disk (oldest deleted)", min=1)
     stop_at_return: float | None = param(None, "stop once an evaluation mean reaches this")
     env_kwargs: dict = param({}, "keyword arguments passed to the env constructor")
+    env_imports: tuple[str, ...] = param((), "modules imported before the env id is looked up "
+                                         "(packages that register ids on import: ale_py, minigrid, ...)")
+    env_wrappers: tuple[Any, ...] = param((), "wrappers applied to every env in order, after "
+                                          "drop_obs_keys: 'module:Wrapper' or {name: 'module:Wrapper', "
+                                          "kwargs: {...}}")
+    drop_obs_keys: tuple[str, ...] = param((), "keys removed from a Dict observation (e.g. MiniGrid's "
+                                           "text 'mission')")
+    env_python_only: str = param("", "set by the Python API when the env was a Python object no other "
+                                 "process can import: why (such a run reloads only in Python, passing "
+                                 "the same env again)")
     frame_stack: int = param(1, "stack the last N observations (1: off)", min=1, max=64)
     episode_window: int = param(20, "recent episodes behind episode/return_mean", min=1)
     tensorboard: bool = param(True, "also write TensorBoard event files to tb/")
@@ -291,6 +301,8 @@ class Trainer:
 
     # ---- services the callbacks use -------------------------------------------------
     def evaluate(self, episodes: int | None = None) -> dict[str, float]:
+        from rlplaybook.envs.sources import env_options  # env_imports, env_wrappers, drop_obs_keys
+
         result = evaluate(
             self.agent,
             self.env_id,
@@ -299,6 +311,7 @@ class Trainer:
             env_kwargs=self.config.env_kwargs,
             frame_stack=self.config.frame_stack,
             wrap=self.eval_wrap,
+            **env_options(self.config),
         )
         result["time/wall_clock"] = self.wall_clock()
         self.last_eval = result
@@ -320,7 +333,8 @@ class Trainer:
             "diagnostics": dict(self._diagnostics),
             "env_nan_count": self.env_nan_count,
             "metrics_lines": self.logger.jsonl_lines,  # resume cuts metrics.jsonl back to these
-            "last_eval": dict(self.last_eval) if self.last_eval is not None else None,
+            "last_eval": (None if self.last_eval is None else  # the summary's eval/ part
+                          {k: v for k, v in self.last_eval.items() if not k.startswith("time/")}),
             "env": self._env_snapshot(),
             "callbacks": {cb.state_key: cb.state_dict() for cb in self.callbacks if cb.state_key},
         }

@@ -19,6 +19,7 @@ The scale beta, the schedule, normalisation and clipping live in `explore.wrappe
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
@@ -26,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from gymnasium import spaces
 
-from rlplaybook.core.errors import EnvError
+from rlplaybook.core.errors import ConfigError, EnvError
 from rlplaybook.core.running_stats import RunningMeanStd
 from rlplaybook.nets.mlp import MLP
 from rlplaybook.nets.policy import ObsConverter
@@ -83,12 +84,20 @@ def _bucket(h: np.ndarray) -> np.ndarray:
 class CountBonus(Bonus):
     """r_int = 1/sqrt(N(s')) with N counted after the visit. Discrete obs index a table
     directly; other discrete-valued obs (one-hot Boxes, MultiBinary, grids) are keyed by an
-    exact hash of their values into a bucket table."""
+    exact hash of their values into a bucket table. A continuous Box visits a new float
+    vector almost every step, so exact counts make r_int a constant 1: `bins` > 0 counts
+    cells of a grid with `bins` per dimension over the space's bounds instead, and without it
+    the bonus warns once it sees that nearly every state is new."""
 
-    def __init__(self, obs_space: spaces.Space, seed: int) -> None:
+    WARN_AFTER = 2_000  # visits before judging whether exact counting can work here
+
+    def __init__(self, obs_space: spaces.Space, seed: int, bins: int = 0) -> None:
+        self.visits = self.first_visits = 0
+        self.warned = bins > 0
         if isinstance(obs_space, spaces.Discrete):
             self.direct, self.start = True, int(obs_space.start)
             self.counts = np.zeros(int(obs_space.n), dtype=np.int64)
+            self.warned = True
             return
         self.direct = False
         features, dim = _flat_obs(obs_space, "count")
@@ -96,6 +105,19 @@ class CountBonus(Bonus):
         # the per-step path: a flat Box needs no torch round trip
         self.values = ((lambda obs: np.asarray(obs, dtype=np.float32)) if flat_box
                        else (lambda obs: features(obs).numpy()))
+        if bins > 0:
+            if not flat_box or not np.isfinite(obs_space.low).all() or not np.isfinite(obs_space.high).all():
+                raise ConfigError(f"count_bins={bins} needs a flat Box observation with finite bounds, "
+                                  f"got {obs_space}; use bonus=simhash for it")
+            low = obs_space.low.astype(np.float64)
+            width = np.where(obs_space.high > obs_space.low, obs_space.high - obs_space.low, 1.0)
+            raw = self.values
+
+            def cells(obs) -> np.ndarray:  # grid cell indices: counted exactly, as wanted
+                index = ((raw(obs) - low) / width * bins).astype(np.int64)
+                return np.clip(index, 0, bins - 1).astype(np.float32)
+
+            self.values = cells
         # exact float32 bit patterns -> int64 key by random odd multipliers (a linear hash;
         # distinct observations collide only through the modulo)
         self.multipliers = np.random.default_rng(seed).integers(1, 2**62, size=dim) | 1
@@ -110,7 +132,21 @@ class CountBonus(Bonus):
     def reward(self, obs, action, next_obs) -> np.ndarray:
         keys = self.keys(next_obs)
         np.add.at(self.counts, keys, 1)
-        return 1.0 / np.sqrt(self.counts[keys])
+        n = self.counts[keys]
+        if not self.warned:
+            self._judge(int((n == 1).sum()), len(n))
+        return 1.0 / np.sqrt(n)
+
+    def _judge(self, new: int, visits: int) -> None:
+        self.first_visits += new
+        self.visits += visits
+        if self.visits >= self.WARN_AFTER:
+            self.warned = True
+            if self.first_visits >= 0.95 * self.visits:
+                print(f"rlplaybook: warning: bonus=count: {self.first_visits} of the first {self.visits} "
+                      "visited states were new, so r_int = 1/sqrt(N) is nearly constant (continuous "
+                      "observations are counted as exact float vectors); set count_bins=N to count "
+                      "grid cells, or use bonus=simhash or rnd", file=sys.stderr, flush=True)
 
     def state_dict(self) -> dict[str, Any]:
         used = np.flatnonzero(self.counts)  # the table is mostly empty: store what is used
@@ -126,10 +162,17 @@ class SimHashBonus(CountBonus):
     share a bucket, so counting generalises; more bits = finer buckets."""
 
     def __init__(self, obs_space: spaces.Space, seed: int, bits: int) -> None:
-        self.direct = False
+        self.direct, self.warned = False, True  # similar states share codes by design
         self.features, dim = _flat_obs(obs_space, "simhash")
         rng = np.random.default_rng(seed)
         self.projection = rng.standard_normal((dim, bits)).astype(np.float32)
+        # each dimension in units of its range (Tang et al. 2017 preprocess the state before
+        # hashing): MountainCar's velocity spans 0.14 and its position 1.8, so without this
+        # the codes would hardly see the velocity. Unbounded dimensions keep their scale.
+        if isinstance(obs_space, spaces.Box) and len(obs_space.shape) == 1:
+            width = (obs_space.high - obs_space.low).astype(np.float64)
+            scale = np.where(np.isfinite(width) & (width > 0), 1.0 / np.where(width > 0, width, 1), 1.0)
+            self.projection *= scale.astype(np.float32)[:, None]
         self.multipliers = rng.integers(1, 2**62, size=bits) | 1
         self.counts = np.zeros(HASH_TABLE_SIZE, dtype=np.int64)
 
@@ -386,7 +429,7 @@ class RNDBonus(_LearnedBonus):
 def make_bonus(config: Any, obs_space: spaces.Space, action_space: spaces.Space, seed: int) -> Bonus:
     c = config
     if c.bonus == "count":
-        return CountBonus(obs_space, seed)
+        return CountBonus(obs_space, seed, c.count_bins)
     if c.bonus == "simhash":
         return SimHashBonus(obs_space, seed, c.simhash_bits)
     if c.bonus == "pseudocount":

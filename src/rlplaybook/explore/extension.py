@@ -36,6 +36,9 @@ class BonusConfig:
         "auto", "divide r_int by its running std (auto: std for icm/rnd, off for the counts in (0, 1])")
     bonus_clip: float = param(5.0, "clip the (normalised) r_int to [0, this] before mixing", min=0.0,
                               min_exclusive=True)
+    count_bins: int = param(0, "bonus=count on a Box observation: count cells of a grid with this many "
+                            "bins per dimension over the space's bounds (0: exact values)", min=0,
+                            max=1_000_000)
     simhash_bits: int = param(32, "SimHash code length k (also pseudocount's bits for real-valued obs)",
                               min=1, max=512)
     pseudocount_eps: float = param(0.01, "eps in beta / sqrt(N^ + eps)", min=0.0, min_exclusive=True)

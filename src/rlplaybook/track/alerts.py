@@ -8,9 +8,15 @@ recovers. Raised alerts are printed, appended to `alerts.jsonl` and counted in t
 
 Rules (seed, "Recommended Dashboards" and "Diagnostics & Debugging"):
 
-  kl_spike          KL_t > kl_spike_factor * median(KL_<t) and KL_t > kl_floor
-                                                                    (PPO: too-large steps)
-  entropy_collapse  H_t < entropy_min while steps < early_frac * T  (premature collapse)
+  kl_spike          KL_t > kl_spike_factor * max(kl_floor, median(KL_<t)), or KL > kl_floor
+                    for `patience` updates running; kl_floor = max(alert_kl_floor,
+                    2 * target_kl)                                    (PPO: too-large steps)
+  entropy_collapse  while steps < early_frac * T (premature collapse):
+                    discrete policy  H_t < entropy_min
+                    Gaussian policy  (H_0 - H_t) / d > entropy_drop (nats per action dim),
+                                     H_0 = max(first value, entropy at init); or the
+                                     entropy-equivalent std exp(H_t/d - 1/2 log 2 pi e)
+                                     < entropy_std_frac * action range
   clip_fraction     f_clip < clip_low or > clip_high, `patience` updates running
   alpha_high        SAC alpha > alpha_max for `alpha_patience` updates running
   critic_spike      critic loss > critic_spike_factor * median(earlier losses)
@@ -19,8 +25,17 @@ Rules (seed, "Recommended Dashboards" and "Diagnostics & Debugging"):
   plan_gap          |plan_value - realized_return| / (|realized_return| + 1) > plan_gap,
                     `patience` events running
   dreamer_kl        dreamer/kl < dreamer_kl_min for `patience` events running (posterior collapse)
-  negative_ev       explained_variance < 0 for `patience` updates running
+  negative_ev       explained_variance < 0 for `patience` judged updates running; an update is
+                    judged after the first ev_warmup updates and when Var[value targets] >=
+                    ev_var_frac * its peak so far (EV of near-constant targets is noise)
   nan               any metric is NaN or infinite
+
+Why the three re-derived rules look the way they do: on healthy PPO CartPole runs (the
+shipped preset, greedy return 500) the old absolute rules raised 13-15 alerts a run: EV
+went negative once the returns became near-constant (every episode reaching the 500-step
+limit: Var[targets] ~1e-6 against a peak ~200), per-update KL of 0.02-0.05 routinely
+doubled its median, and a Gaussian policy's differential entropy is below 0.05 from the
+start when log_std_init is negative (Hopper's preset: -2).
 """
 
 from __future__ import annotations
@@ -48,14 +63,28 @@ CRITIC_KEYS = ("sac/critic1_loss", "sac/critic2_loss", "td3/critic1_loss", "td3/
 @dataclass
 class AlertsConfig:
     alerts: bool = param(True, "watch the metrics for the seed's pathologies (alerts.jsonl)")
-    alert_kl_spike_factor: float = param(2.0, "KL spike: KL above this times its running median",
-                                         min=1.0)
-    alert_kl_floor: float = param(0.02, "KL spikes smaller than this are ignored (tiny steps are "
-                                  "harmless, and their ratio is noisy)", min=0.0)
+    alert_kl_spike_factor: float = param(2.0, "KL spike: KL above this times the larger of its "
+                                         "running median and alert_kl_floor", min=1.0)
+    alert_kl_floor: float = param(0.1, "KL below this never alerts: twice the loosest target_kl in "
+                                  "common use (0.01-0.05); a run's own target_kl raises it to "
+                                  "2 * target_kl", min=0.0)
     alert_print: bool = param(True, "print each alert as it is raised (sweeps turn it off)")
-    alert_entropy_min: float = param(0.05, "entropy collapse: policy entropy below this early on")
+    alert_entropy_min: float = param(0.05, "entropy collapse of a discrete policy: entropy below "
+                                     "this (nats) early on")
+    alert_entropy_drop: float = param(2.3, "entropy collapse of a Gaussian policy: entropy fell by "
+                                      "more than this many nats per action dimension below its "
+                                      "initial value early on (2.3 = log 10: the std shrank 10x)",
+                                      min=0.0)
+    alert_entropy_std_frac: float = param(0.01, "entropy collapse of a Gaussian policy: its "
+                                          "entropy-equivalent std below this fraction of the "
+                                          "action range early on (0: off)", min=0.0)
     alert_early_frac: float = param(0.25, "'early' = the first this fraction of total_steps",
                                     min=0.0, max=1.0)
+    alert_ev_warmup: int = param(10, "negative EV: updates ignored at the start (the critic "
+                                 "begins from random weights and chases moving targets)", min=0)
+    alert_ev_var_frac: float = param(0.01, "negative EV: ignored while the value targets' variance "
+                                     "is below this fraction of its peak so far (EV of "
+                                     "near-constant targets is noise)", min=0.0, max=1.0)
     alert_clip_low: float = param(0.001, "clip fraction counts as near 0 below this", min=0.0, max=1.0)
     alert_clip_high: float = param(0.9, "clip fraction counts as near 1 above this", min=0.0, max=1.0)
     alert_alpha_max: float = param(1.0, "SAC temperature alpha above this for long", min=0.0)
@@ -71,7 +100,7 @@ class AlertsConfig:
     alert_dreamer_kl_min: float = param(1e-3, "Dreamer KL below this counts as collapsed", min=0.0)
     alert_patience: int = param(3, "events a persistent condition must last before it alerts", min=1)
     alert_window: int = param(10, "events in the model-error / return trend window", min=2)
-    alert_min_history: int = param(5, "earlier values needed before a spike rule judges", min=1)
+    alert_min_history: int = param(5, "earlier critic losses needed before critic_spike judges", min=1)
 
 
 @dataclass
@@ -148,18 +177,165 @@ class PersistentRule(Rule):
         return None
 
 
-class EarlyEntropyRule(Rule):
+# differential entropy of N(0, 1) in one dimension: H = 1/2 log(2 pi e) + log std
+GAUSS_ENTROPY_0 = 0.5 * math.log(2.0 * math.pi * math.e)
+TARGET_VAR_KEYS = ("value/target_var",)  # Var[value targets], where an algorithm logs it
+
+
+@dataclass
+class PolicyInfo:
+    """What the entropy rule knows about the action distribution (unknown: kind=None)."""
+
+    kind: str | None = None  # "discrete" | "gaussian" | None
+    dims: int = 1  # action dimensions a Gaussian's entropy is summed over
+    action_range: float | None = None  # geometric mean of a finite Box's (high - low)
+    initial_entropy: float | None = None  # a Gaussian's entropy at initialisation, when known
+
+
+def policy_info(action_space: Any, agent_config: Any = None) -> PolicyInfo:
+    """PolicyInfo of a gymnasium action space; `agent_config` (an on-policy algorithm's
+    config) gives an unsquashed Gaussian's entropy at initialisation from log_std_init."""
+    from gymnasium import spaces
+
+    if isinstance(action_space, (spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)):
+        return PolicyInfo("discrete")
+    if not isinstance(action_space, spaces.Box):
+        return PolicyInfo()
+    dims = int(np.prod(action_space.shape)) or 1
+    width = np.asarray(action_space.high, dtype=np.float64) - np.asarray(action_space.low, dtype=np.float64)
+    finite = bool(np.isfinite(width).all() and (width > 0).all())
+    action_range = float(np.exp(np.log(width).mean())) if finite else None
+    initial = None
+    log_std = getattr(agent_config, "log_std_init", None)
+    if isinstance(log_std, (int, float)) and not getattr(agent_config, "squash", False):
+        initial = dims * (GAUSS_ENTROPY_0 + float(log_std))  # state-independent log-std at init
+    return PolicyInfo("gaussian", dims, action_range, initial)
+
+
+class EntropyCollapseRule(Rule):
+    """Premature collapse, early in training only. A categorical entropy lies in [0, log n],
+    so a near-zero absolute value means near-deterministic; a Gaussian's differential entropy
+    is d (1/2 log 2 pi e + mean log std), negative for any std < 0.24, so it is judged by how
+    far it fell from where it started (nats per dimension), or by an std that is a sliver of
+    the action range. Unknown policy kind: only the relative drop, per 1 dimension."""
+
     name = "entropy_collapse"
 
-    def __init__(self, threshold: float, early_steps: int) -> None:
-        self.threshold, self.early_steps = threshold, early_steps
+    def __init__(self, early_steps: int, policy: PolicyInfo, entropy_min: float, drop: float,
+                 std_frac: float) -> None:
+        self.early_steps, self.policy = early_steps, policy
+        self.entropy_min, self.drop, self.std_frac = entropy_min, drop, std_frac
+        self.first: float | None = None
 
     def check(self, metrics, step):
         found = _first(metrics, ENTROPY_KEYS)
-        if found is None or step > self.early_steps or found[1] >= self.threshold:
+        if found is None:
             return None
-        return (found[0], found[1], f"{found[0]} = {found[1]:.4g} below {self.threshold:g} at step "
-                f"{step}, early in training (first {self.early_steps} steps): premature collapse")
+        key, h = found
+        first_event = self.first is None
+        if first_event:
+            self.first = h
+        if step > self.early_steps and not first_event:  # a first update is early in any run
+            return None
+        early = (f"at step {step}, early in training (first {self.early_steps} steps): premature collapse"
+                 if step <= self.early_steps else f"at step {step}, the first update: premature collapse")
+        if self.policy.kind == "discrete":
+            if h < self.entropy_min:
+                return key, h, f"{key} = {h:.4g} below {self.entropy_min:g} nats {early}"
+            return None
+        d = self.policy.dims
+        start = self.first if self.policy.initial_entropy is None else max(self.first,
+                                                                          self.policy.initial_entropy)
+        fell = (start - h) / d
+        if fell > self.drop:
+            return key, h, (f"{key} = {h:.4g} fell {fell:.3g} nats per action dimension from "
+                            f"{start:.4g} (> {self.drop:g}: the policy std shrank "
+                            f"{math.exp(fell):.3g}x) {early}")
+        if self.policy.kind == "gaussian" and self.policy.action_range and self.std_frac > 0:
+            std = math.exp(h / d - GAUSS_ENTROPY_0)
+            if std < self.std_frac * self.policy.action_range:
+                return key, h, (f"{key} = {h:.4g}: the policy std ({std:.3g}, from the entropy) is "
+                                f"{100 * std / self.policy.action_range:.2g}% of the action range "
+                                f"{self.policy.action_range:.3g} (< {100 * self.std_frac:g}%) {early}")
+        return None
+
+
+class KLSpikeRule(Rule):
+    """PPO over-stepping: KL above `factor` x max(floor, running median of earlier KLs), or
+    above the floor `patience` updates running. The floor keeps a quiet run's tiny, noisy KLs
+    (median 0.005, routinely doubling) from counting, and makes a first update's KL of 8 nats
+    alert without any history; the median keeps an already-loud run from alerting every update."""
+
+    name = "kl_spike"
+
+    def __init__(self, floor: float, factor: float, patience: int, history: int = 200) -> None:
+        self.floor, self.factor, self.patience = floor, factor, patience
+        self.history: deque[float] = deque(maxlen=history)
+        self.run = 0
+
+    def check(self, metrics, step):
+        found = _first(metrics, KL_KEYS[:1])
+        if found is None:
+            return None
+        key, kl = found
+        self.run = self.run + 1 if kl > self.floor else 0
+        median = float(np.median(self.history)) if self.history else 0.0
+        reference = max(self.floor, median)
+        hit = None
+        if kl > self.factor * reference:
+            against = (f"its running median {median:.4g}" if median > self.floor
+                       else f"the floor {self.floor:g}")
+            hit = (key, kl, f"{key} = {kl:.4g} is {kl / reference:.1f}x {against} (threshold "
+                   f"{self.factor:g}x): too large a step (lower lr, epochs or clip_eps; set target_kl)")
+        elif self.run >= self.patience:
+            hit = (key, kl, f"{key} = {kl:.4g} above the floor {self.floor:g} for {self.run} "
+                   "updates running: steps too large (lower lr, epochs or clip_eps; set target_kl)")
+        self.history.append(kl)
+        return hit
+
+
+def target_variance(metrics: Mapping[str, Any], ev: float) -> float | None:
+    """Var[value targets] of the update: logged (`value/target_var`), or recovered from the
+    on-policy rollout statistics: the GAE returns are R = A + V, so Var[R - V] = adv/std^2 and
+    EV = 1 - Var[R - V] / Var[R] give Var[R] = adv/std^2 / (1 - EV). None when unknown."""
+    logged = _first(metrics, TARGET_VAR_KEYS)
+    if logged is not None:
+        return logged[1]
+    adv_std = _first(metrics, ("adv/std",))
+    if adv_std is None or ev >= 1.0 - 1e-9:
+        return None
+    return adv_std[1] ** 2 / (1.0 - ev)
+
+
+class NegativeEVRule(Rule):
+    """The critic predicts worse than a constant, `patience` judged updates running. Not
+    judged: the first `warmup` updates, and updates whose value targets hardly vary (below
+    `var_frac` of the largest target variance seen), where EV is a ratio of two tiny numbers."""
+
+    name = "negative_ev"
+
+    def __init__(self, patience: int, warmup: int, var_frac: float) -> None:
+        self.patience, self.warmup, self.var_frac = patience, warmup, var_frac
+        self.updates = self.run = 0
+        self.peak = 0.0
+
+    def check(self, metrics, step):
+        found = _first(metrics, ("explained_variance",))
+        if found is None:
+            return None
+        key, ev = found
+        self.updates += 1
+        var = target_variance(metrics, ev)
+        if var is not None:
+            self.peak = max(self.peak, var)
+        judged = self.updates > self.warmup and (var is None or var >= self.var_frac * self.peak)
+        self.run = self.run + 1 if judged and ev < 0.0 else 0
+        if self.run < self.patience:
+            return None
+        spread = ("value-target variance unknown" if var is None else
+                  f"value-target variance {var:.4g}, {100 * var / self.peak:.3g}% of its peak")
+        return key, ev, (f"{key} = {ev:.3g} negative for {self.run} updates ({spread}): value targets "
+                         "inconsistent (normalize returns, reduce gamma/lambda, check vf_coef)")
 
 
 class ModelVsReturnRule(Rule):
@@ -231,13 +407,17 @@ class NanRule(Rule):
         return bad[0], float(metrics[bad[0]]), f"non-finite metrics: {', '.join(sorted(bad))}"
 
 
-def build_rules(cfg: AlertsConfig, total_steps: int) -> list[Rule]:
+def build_rules(cfg: AlertsConfig, total_steps: int, policy: PolicyInfo | None = None,
+                target_kl: float | None = None) -> list[Rule]:
+    """The rules for one run. `policy`: the action distribution (unknown: the entropy rule
+    judges only a relative drop); `target_kl`: the algorithm's own, which raises the KL floor."""
     p = cfg.alert_patience
+    kl_floor = max(cfg.alert_kl_floor, 2.0 * target_kl) if target_kl else cfg.alert_kl_floor
     return [
         NanRule(),
-        SpikeRule("kl_spike", KL_KEYS[:1], cfg.alert_kl_spike_factor, cfg.alert_min_history,
-                  cfg.alert_kl_floor),
-        EarlyEntropyRule(cfg.alert_entropy_min, int(cfg.alert_early_frac * total_steps)),
+        KLSpikeRule(kl_floor, cfg.alert_kl_spike_factor, p),
+        EntropyCollapseRule(int(cfg.alert_early_frac * total_steps), policy or PolicyInfo(),
+                            cfg.alert_entropy_min, cfg.alert_entropy_drop, cfg.alert_entropy_std_frac),
         PersistentRule(
             "clip_fraction", ("ppo/clip_fraction",),
             lambda v: v < cfg.alert_clip_low or v > cfg.alert_clip_high,
@@ -254,10 +434,7 @@ def build_rules(cfg: AlertsConfig, total_steps: int) -> list[Rule]:
             "dreamer_kl", ("dreamer/kl",), lambda v: v < cfg.alert_dreamer_kl_min,
             lambda k, v, n: f"{k} = {v:.3g} below {cfg.alert_dreamer_kl_min:g} for {n} events: "
                             "posterior collapse", p),
-        PersistentRule(
-            "negative_ev", ("explained_variance",), lambda v: v < 0.0,
-            lambda k, v, n: f"{k} = {v:.3g} negative for {n} updates: value targets inconsistent "
-                            "(normalize returns, reduce gamma/lambda)", p),
+        NegativeEVRule(p, cfg.alert_ev_warmup, cfg.alert_ev_var_frac),
     ]
 
 
