@@ -72,9 +72,17 @@ class Policy:
         from rlplaybook.experiment import run
 
         self.spec, self.agent, self.steps, self.run_dir = spec, agent, steps, run_dir
+        from rlplaybook.envs.sources import TupleAsDict
+
         env = run.make_single_env(spec)
         try:
             self.observation_space, self.action_space = env.observation_space, env.action_space
+            self._tuple_keys: list[str] | None = None  # the env's own obs is a Tuple (Blackjack)
+            layer = env
+            while hasattr(layer, "env"):
+                if isinstance(layer, TupleAsDict):
+                    self._tuple_keys = layer.keys
+                layer = layer.env
         finally:
             env.close()
         self._started: int | None = None  # recurrent agents: batch size of the running memory
@@ -96,7 +104,10 @@ class Policy:
         actions for a batch with a leading axis (returns an array of them).
 
         Recurrent agents keep their memory between calls; pass `episode_start=True` (per
-        row for a batch) where an episode begins, or call `reset()`."""
+        row for a batch) where an episode begins, or call `reset()`. An env whose own
+        observation is a Tuple may be given the tuple (of arrays, for a batch) too."""
+        if self._tuple_keys is not None and isinstance(obs, tuple):
+            obs = dict(zip(self._tuple_keys, obs))
         single = _is_single(self.observation_space, obs)
         batch = _batched(self.observation_space, obs, single)
         n = _batch_size(self.observation_space, batch)

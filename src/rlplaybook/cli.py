@@ -81,6 +81,11 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     p.add_argument("run_dir")
     p.add_argument("--episodes", type=int, help="episodes (default: the run's eval_episodes)")
     p.add_argument("--checkpoint", help="a checkpoint file (default: the latest)")
+    p.add_argument("--video", nargs="?", const="", metavar="DIR",
+                   help="also record greedy episodes to MP4 in DIR (default RUN_DIR/videos/, "
+                        "which `rlplaybook report` embeds; needs the video extra)")
+    p.add_argument("--video-episodes", type=int, default=1, metavar="N",
+                   help="episodes to record with --video (default 1)")
     p.add_argument("--json", action="store_true")
 
     p = sub.add_parser("solve", help="dynamic programming on an env that exposes P",
@@ -196,9 +201,17 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    from rlplaybook.core.errors import ConfigError
     from rlplaybook.experiment.run import evaluate_run
 
-    _print_result(evaluate_run(args.run_dir, args.episodes, args.checkpoint), args.json)
+    if args.video is None and args.video_episodes != 1:
+        raise ConfigError("--video-episodes needs --video")
+    video = {}
+    if args.video is not None:  # first: an env that cannot render fails before the evaluation
+        from rlplaybook.experiment.video import record_videos
+
+        video = record_videos(args.run_dir, args.video or None, args.video_episodes, args.checkpoint)
+    _print_result({**evaluate_run(args.run_dir, args.episodes, args.checkpoint), **video}, args.json)
     return 0
 
 

@@ -111,11 +111,19 @@ def test_list_envs_hides_ids_that_cannot_be_made_here(capsys):
     assert ("LunarLander-v3" in ids) == installed("Box2D")
 
 
-def test_vector_env_factories_rebuild_a_module_env_in_a_fresh_interpreter(tmp_path):
-    """What a spawned async worker does: unpickle the factory in a new process and call it."""
+@pytest.mark.parametrize("source", ["module", "python-only"])
+def test_vector_env_factories_rebuild_the_env_in_a_fresh_interpreter(tmp_path, source):
+    """What a spawned async worker does: unpickle the factory in a new process and call it.
+    A module env is re-imported by name; a Python-only env's registration travels along."""
     import cloudpickle
 
-    envs = make_vec_env("rlp_user_envs:TinyEnv", 2, env_wrappers=["rlp_user_envs:ScaleObs"])
+    from rlplaybook.envs.sources import env_source
+
+    class LocalTiny(rlp_user_envs.TinyEnv):
+        pass
+
+    env_id = "rlp_user_envs:TinyEnv" if source == "module" else env_source(LocalTiny)[0]
+    envs = make_vec_env(env_id, 2, env_wrappers=["rlp_user_envs:ScaleObs"])
     blob = tmp_path / "fn.pkl"
     blob.write_bytes(cloudpickle.dumps(envs.env_fns[1]))
     envs.close()
@@ -128,7 +136,8 @@ def test_vector_env_factories_rebuild_a_module_env_in_a_fresh_interpreter(tmp_pa
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                           env={**os.environ, "PYTHONPATH": HERE})
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split() == ["TinyEnv", "1", "(2,)", "True"]
+    name = "TinyEnv" if source == "module" else "LocalTiny"
+    assert proc.stdout.split() == [name, "1", "(2,)", "True"]
 
 
 # ---- item 2: wrappers by configuration ---------------------------------------------------
@@ -287,3 +296,50 @@ def test_a_python_only_run_says_why_in_a_fresh_process_and_reloads_with_the_env_
     lines = result["err"].strip().splitlines()
     assert len(lines) == 1 and "LocalEnv defined inside a function" in lines[0]
     assert "rlplaybook.load(RUN_DIR, env=...)" in lines[0]
+
+
+# ---- Tuple observations through the Dict encoders ----------------------------------------
+
+def test_tuple_observations_train_evaluate_and_predict_through_the_dict_encoders(tmp_path):
+    import rlplaybook
+
+    summary = rlplaybook.train("ppo", "Blackjack-v1", steps=64, run_dir=str(tmp_path / "bj"), console=False,
+                               **PPO_SMALL)
+    assert summary["eval/episodes"] == 1 and np.isfinite(summary["eval/return_mean"])
+    agent = rlplaybook.load(summary["run_dir"])
+    assert list(agent.observation_space.spaces) == ["0", "1", "2"]
+    raw = gym.make("Blackjack-v1")
+    obs, _ = raw.reset(seed=0)
+    assert isinstance(obs, tuple)
+    single = agent.predict(obs)  # the env's own tuple
+    assert single == agent.predict(dict(zip(["0", "1", "2"], obs))) and single in (0, 1)
+    batch = tuple(np.array([v, v]) for v in obs)
+    assert agent.predict(batch).tolist() == [single, single]
+
+
+def test_tuple_keys_keep_the_tuple_order_past_ten_parts():
+    from rlplaybook.envs.sources import TupleAsDict
+
+    class Long(rlp_user_envs.TinyEnv):
+        def __init__(self):
+            super().__init__()
+            self.observation_space = gym.spaces.Tuple([gym.spaces.Discrete(i + 2) for i in range(12)])
+
+        def _obs(self):
+            return tuple(range(12))
+
+    env = TupleAsDict(Long())
+    assert list(env.observation_space.spaces) == [f"{i:02d}" for i in range(12)]
+    assert [env.observation_space[k].n for k in env.observation_space.spaces] == list(range(2, 14))
+    obs, _ = env.reset(seed=0)
+    assert [obs[k] for k in env.keys] == list(range(12))
+
+
+def test_nested_spaces_in_a_dict_observation_name_the_key():
+    from rlplaybook.envs.sources import check_obs_space
+
+    space = gym.spaces.Dict({"pos": gym.spaces.Box(-1, 1, (2,)),
+                             "inner": gym.spaces.Tuple([gym.spaces.Discrete(2)])})
+    with pytest.raises(EnvError) as exc:
+        check_obs_space(space, "my-env")
+    assert "Dict observation key 'inner' is Tuple(Discrete(2))" in one_line(exc)

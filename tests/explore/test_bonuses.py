@@ -308,11 +308,16 @@ def test_count_bins_need_finite_bounds():
         CountBonus(spaces.Box(-np.inf, np.inf, (3,), np.float32), seed=0, bins=8)
 
 
-def test_simhash_scales_each_dimension_by_its_range():
+def test_simhash_cuts_a_bounded_box_into_cells_not_angular_slices():
     bonus = SimHashBonus(MOUNTAIN, seed=0, bits=16)
     # the same position, velocity from one end of its range to the other: codes must differ
     slow, fast = np.array([[-0.5, -0.06]], np.float32), np.array([[-0.5, 0.06]], np.float32)
     assert (bonus.codes(slow) != bonus.codes(fast)).sum() >= 3
+    # through the origin, states on one ray would share a code; offset hyperplanes split them
+    ray = np.array([[0.05, 0.005], [0.5, 0.05]], np.float32)
+    assert (bonus.codes(ray[:1]) != bonus.codes(ray[1:])).any()
+    codes = bonus.codes(uniform_states(4_000))
+    assert 40 <= len({c.tobytes() for c in codes}) <= 1_000  # a tessellation: cells, not all-new
     one_hot = SimHashBonus(spaces.Box(0, 1, (6,), np.float32), seed=0, bits=16)
     raw = np.random.default_rng(0).standard_normal((6, 16)).astype(np.float32)
     np.testing.assert_array_equal(one_hot.projection, raw)  # a unit range: the projection is unchanged

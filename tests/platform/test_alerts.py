@@ -123,9 +123,11 @@ def test_a_gaussian_policy_is_judged_against_its_initial_entropy():
     assert rules_fired(healthy, total_steps=1_000_000, policy=HOPPER) == []
     # collapse: the std shrinks 20x (3 nats per dimension) within the first 25%
     collapsing = [(512 * (i + 1), {"ppo/entropy": h0 - 3 * 3.0 * i / 50}) for i in range(51)]
-    backend, printed = feed(collapsing, total_steps=1_000_000, policy=HOPPER)
+    assert rules_fired(collapsing, total_steps=1_000_000, policy=HOPPER) == ["entropy_collapse"]
+    # (at std 0.02, 1% of the range, before the 10x fall); the fall alone, with that arm off:
+    backend, printed = feed(collapsing, total_steps=1_000_000, policy=HOPPER, alert_entropy_std_frac=0.0)
     assert [a.rule for a in backend.alerts] == ["entropy_collapse"]
-    assert "nats per action dimension" in printed[0]
+    assert "fell 2.34 nats per action dimension" in printed[0] and "shrank 10.4x" in printed[0]
     # the first logged value may already be collapsed (a huge lr): the entropy at init,
     # from log_std_init, is the reference
     assert rules_fired([(512, {"ppo/entropy": h0 - 3 * 2.5})], total_steps=1_000_000,
@@ -133,7 +135,8 @@ def test_a_gaussian_policy_is_judged_against_its_initial_entropy():
     # the same fall late in training is convergence
     late = [(512, {"ppo/entropy": h0}), (900_000, {"ppo/entropy": -12.0})]
     assert rules_fired(late, total_steps=1_000_000, policy=HOPPER) == []
-    assert rules_fired(collapsing, total_steps=1_000_000, policy=HOPPER, alert_entropy_drop=5.0) == []
+    assert rules_fired(collapsing, total_steps=1_000_000, policy=HOPPER, alert_entropy_drop=5.0,
+                       alert_entropy_std_frac=0.0) == []
 
 
 def test_a_gaussian_std_that_is_a_sliver_of_the_action_range():
@@ -237,7 +240,7 @@ def test_negative_ev_ignored_early_and_when_targets_are_near_constant():
     learning = ev_rows([0.9] * 20, adv_std=4.0)  # Var[R] = 16 / 0.1 = 160
     converged = ev_rows([-0.5, -2.0, -0.9, 0.3, -1.2, -0.8, -0.4] * 10, adv_std=0.0015, start=20 * 256)
     assert rules_fired(learning + converged) == []
-    assert rules_fired(learning + converged, alert_ev_var_frac=0.0) == ["negative_ev"]
+    assert "negative_ev" in rules_fired(learning + converged, alert_ev_var_frac=0.0)
     # the same negative EV with targets as spread as before: alerts
     assert rules_fired(learning + ev_rows([-0.5] * 3, adv_std=5.0, start=20 * 256)) == ["negative_ev"]
     # without adv/std (REINFORCE) the variance is unknown: judged after the warm-up

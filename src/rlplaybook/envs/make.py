@@ -66,7 +66,8 @@ def make_env(
     drop_obs_keys: Sequence[str] = (),
     **make_kwargs,
 ) -> gym.Env:
-    """gym.make, then `drop_obs_keys`, then `env_wrappers` in order, then `frame_stack`."""
+    """gym.make, then `drop_obs_keys`, then `env_wrappers` in order, then a Tuple observation
+    as a Dict (`sources.TupleAsDict`), then `frame_stack`."""
     from rlplaybook.envs import sources
 
     gym_id = check_env_id(env_id, env_imports)
@@ -81,6 +82,8 @@ def make_env(
         env = sources.drop_obs_keys(env, drop_obs_keys, env_id)
     if env_wrappers:
         env = sources.apply_wrappers(env, env_wrappers, env_id)
+    if isinstance(env.observation_space, gym.spaces.Tuple):  # through the Dict encoders
+        env = sources.TupleAsDict(env)
     if frame_stack > 1:
         from rlplaybook.envs.wrappers import FrameStack
 

@@ -329,10 +329,10 @@ def env_source(env: Any) -> tuple[str, str]:
     if isinstance(env, type) and not _is_env_class(env):
         raise ConfigError(f"env class {env.__qualname__} is not a gymnasium.Env subclass "
                           "(wrappers go in env_wrappers)")
+    if isinstance(env, gym.vector.VectorEnv):
+        raise ConfigError("env is a VectorEnv; pass one env (or its class or a factory): "
+                          "rlplaybook builds the vector env itself (n_envs)")
     if isinstance(env, gym.Env):
-        if isinstance(env, gym.vector.VectorEnv):
-            raise ConfigError("env is a VectorEnv; pass one env (or its class or a factory): "
-                              "rlplaybook builds the vector env itself (n_envs)")
         reason = (f"an instance of {type(env).__qualname__} (its constructor arguments are unknown, "
                   "so each env is a deep copy of it)")
         return register_object(env), reason
@@ -470,6 +470,23 @@ def env_options(cfg: Any) -> dict[str, tuple]:
 
 # ---- observation spaces at the boundary --------------------------------------------------
 
+class TupleAsDict(gym.ObservationWrapper):
+    """A Tuple observation as a Dict keyed "0", "1", ... (zero-padded, so gymnasium's sorted
+    key order is the tuple's order): the per-key Dict encoders, buffers, normalisation and
+    snapshots then handle it unchanged (gymnasium's Blackjack-v1). `make_env` applies it to
+    any Tuple observation."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        parts = env.observation_space.spaces
+        width = len(str(len(parts) - 1))
+        self.keys = [str(i).zfill(width) for i in range(len(parts))]
+        self.observation_space = spaces.Dict(dict(zip(self.keys, parts)))
+
+    def observation(self, observation):
+        return dict(zip(self.keys, observation))
+
+
 _DICT_PARTS = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
 
 
@@ -480,9 +497,10 @@ def check_obs_space(space: gym.Space, env_label: str) -> None:
         return
     for key, sub in space.spaces.items():
         if not isinstance(sub, _DICT_PARTS):
-            kind = "text" if isinstance(sub, spaces.Text) else type(sub).__name__
+            text = repr(sub)
+            what = text if len(text) <= 60 and " at 0x" not in text else f"a {type(sub).__name__}"
             raise EnvError(
-                f"env {env_label!r}: Dict observation key {key!r} is {sub} ({kind}), which no encoder "
+                f"env {env_label!r}: Dict observation key {key!r} is {what}, which no encoder "
                 f"reads (allowed per key: Box, Discrete, MultiDiscrete, MultiBinary); drop it with "
                 f"--set drop_obs_keys={key} or turn it into one of those with env_wrappers "
                 f"(e.g. minigrid.wrappers:ImgObsWrapper keeps only MiniGrid's image)")

@@ -2,8 +2,11 @@
 
 The page holds the summary, the alerts, the learning curves (inline SVG, drawn here with
 matplotlib), the dashboard panels whose metrics the run logged (the seed's PPO / SAC /
-model-based layouts), the full config, and any visit heatmap PNG in the run directory
-(embedded as a data URI). Nothing is fetched when it opens: no scripts, fonts or servers.
+model-based layouts), the full config, any visit heatmap PNG in the run directory
+(embedded as a data URI), and the newest video `rlplaybook eval RUN --video` left in
+RUN_DIR/videos/ (a data URI up to VIDEO_EMBED_MAX bytes; a larger one is linked by its
+relative path, so it plays while the page stays beside the run's files). Nothing is fetched
+from elsewhere when it opens: no scripts, fonts or servers.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ from rlplaybook.core.errors import ConfigError
 from rlplaybook.experiment.plots import read_metrics
 from rlplaybook.track.alerts import read_alerts
 from rlplaybook.track.layouts import LAYOUTS, layouts_for
+
+VIDEO_EMBED_MAX = 16 * 2**20  # bytes of MP4 embedded as a data URI; above: a relative link
 
 STYLE = """
 body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1100px;color:#222}
@@ -86,6 +91,25 @@ def _heatmaps(run_dir: str) -> list[tuple[str, str]]:
     return out
 
 
+def _video(run_dir: str, out_dir: str) -> str | None:
+    """The newest MP4 under RUN_DIR/videos/ as a <video> element, or None."""
+    from rlplaybook.experiment.video import latest_video
+
+    path = latest_video(run_dir)
+    if path is None:
+        return None
+    rel = os.path.relpath(path, run_dir)
+    if os.path.getsize(path) <= VIDEO_EMBED_MAX:
+        with open(path, "rb") as fh:
+            src = "data:video/mp4;base64," + base64.b64encode(fh.read()).decode()
+        note = ""
+    else:  # relative to the page, which may be written elsewhere with `out`
+        src = os.path.relpath(path, out_dir).replace(os.sep, "/")
+        note = " (linked, not embedded: keep it beside the report)"
+    return (f"<figure><video controls muted playsinline style='max-width:600px' "
+            f"src='{html.escape(src)}'></video><figcaption>{html.escape(rel)}{note}</figcaption></figure>")
+
+
 def build_report(run_dir: str, out: str | None = None) -> str:
     config_path = os.path.join(run_dir, "config.yaml")
     if not os.path.isfile(config_path):
@@ -135,6 +159,10 @@ def build_report(run_dir: str, out: str | None = None) -> str:
         parts.extend(f"<figure><img alt='{html.escape(rel)}' src='data:image/png;base64,{data}' "
                      f"style='max-width:520px'><figcaption>{html.escape(rel)}</figcaption></figure>"
                      for rel, data in heatmaps)
+    video = _video(run_dir, os.path.dirname(os.path.abspath(out or os.path.join(run_dir, "report.html"))))
+    if video:
+        parts.append("<h2 id='video'>Video</h2>")
+        parts.append(video)
     parts.append("<h2 id='config'>Config</h2>")
     parts.append(_table(list(config.items())))
     parts.append("</body></html>\n")

@@ -158,27 +158,36 @@ class CountBonus(Bonus):
 
 
 class SimHashBonus(CountBonus):
-    """Counts of the k-bit code sign(A g(s)) (A Gaussian, fixed): nearby continuous states
-    share a bucket, so counting generalises; more bits = finer buckets."""
+    """Counts of the k-bit code sign(A g(s) + b) (A Gaussian, fixed; b = 0 but for bounded
+    continuous boxes): nearby continuous states share a bucket, so counting generalises;
+    more bits = finer buckets (Tang et al. 2017)."""
 
     def __init__(self, obs_space: spaces.Space, seed: int, bits: int) -> None:
         self.direct, self.warned = False, True  # similar states share codes by design
         self.features, dim = _flat_obs(obs_space, "simhash")
         rng = np.random.default_rng(seed)
         self.projection = rng.standard_normal((dim, bits)).astype(np.float32)
-        # each dimension in units of its range (Tang et al. 2017 preprocess the state before
-        # hashing): MountainCar's velocity spans 0.14 and its position 1.8, so without this
-        # the codes would hardly see the velocity. Unbounded dimensions keep their scale.
+        self.offset = np.zeros(bits, np.float32)
+        # A continuous Box with finite bounds (MountainCar: position spans 1.8, velocity 0.14)
+        # is first scaled by its range, and each hyperplane gets a random offset:
+        # through the origin, sign(A x) of a 2-D state would depend only on its angle, so the
+        # buckets would be thin slices, not cells. One-hot and [0, 1] boxes and unbounded
+        # boxes are hashed as they are (their features are already comparable).
         if isinstance(obs_space, spaces.Box) and len(obs_space.shape) == 1:
-            width = (obs_space.high - obs_space.low).astype(np.float64)
-            scale = np.where(np.isfinite(width) & (width > 0), 1.0 / np.where(width > 0, width, 1), 1.0)
-            self.projection *= scale.astype(np.float32)[:, None]
+            low, high = obs_space.low.astype(np.float64), obs_space.high.astype(np.float64)
+            unit = np.all((low == 0) & (high == 1))
+            if np.isfinite(low).all() and np.isfinite(high).all() and not unit:
+                width = np.where(high > low, high - low, 1.0)
+                self.projection /= width.astype(np.float32)[:, None]
+                # hyperplane k passes through a uniform random point p_k of the box
+                points = low + (high - low) * rng.random((bits, dim))
+                self.offset = -np.einsum("kd,dk->k", points, self.projection).astype(np.float32)
         self.multipliers = rng.integers(1, 2**62, size=bits) | 1
         self.counts = np.zeros(HASH_TABLE_SIZE, dtype=np.int64)
 
     def codes(self, obs) -> np.ndarray:
         """[B, k] bits of sign(A g(s))."""
-        return self.features(obs).numpy() @ self.projection > 0
+        return self.features(obs).numpy() @ self.projection + self.offset > 0
 
     def keys(self, obs) -> np.ndarray:
         return _bucket((self.codes(obs) * self.multipliers).sum(axis=1))

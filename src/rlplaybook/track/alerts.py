@@ -272,6 +272,7 @@ class KLSpikeRule(Rule):
         self.floor, self.factor, self.patience = floor, factor, patience
         self.history: deque[float] = deque(maxlen=history)
         self.run = 0
+        self.firing = False  # a stretch of trouble lasts while the KL stays above the floor
 
     def check(self, metrics, step):
         found = _first(metrics, KL_KEYS[:1])
@@ -287,9 +288,10 @@ class KLSpikeRule(Rule):
                        else f"the floor {self.floor:g}")
             hit = (key, kl, f"{key} = {kl:.4g} is {kl / reference:.1f}x {against} (threshold "
                    f"{self.factor:g}x): too large a step (lower lr, epochs or clip_eps; set target_kl)")
-        elif self.run >= self.patience:
+        elif self.run >= self.patience or (self.run and self.firing):
             hit = (key, kl, f"{key} = {kl:.4g} above the floor {self.floor:g} for {self.run} "
                    "updates running: steps too large (lower lr, epochs or clip_eps; set target_kl)")
+        self.firing = hit is not None
         self.history.append(kl)
         return hit
 
