@@ -346,6 +346,20 @@ def test_a_real_gaussian_run_judges_entropy_by_its_action_space(tmp_path, log_st
     assert [r for r in summary.get("alerts/by_rule", {}) if r == "entropy_collapse"] == fired
 
 
+def test_the_extension_reads_the_action_space_off_a_probe_env_without_an_agent(tmp_path):
+    # Ray runs build their agents without extensions, so wrap_agent never sees the space
+    from rlplaybook.experiment.platform import AlertsExtension
+    from rlplaybook.track.alerts import EntropyCollapseRule, KLSpikeRule
+
+    spec = run.resolve("ppo", "Pendulum-v1", sets={"log_std_init": -1.0, "target_kl": 0.08})
+    ext = AlertsExtension(spec.sections["alerts"], spec)
+    rules = {type(r): r for r in ext.backends(str(tmp_path))[0].rules}
+    policy = rules[EntropyCollapseRule].policy
+    assert (policy.kind, policy.dims, policy.action_range) == ("gaussian", 1, 4.0)
+    assert policy.initial_entropy == pytest.approx(GAUSS_ENTROPY_0 - 1.0)
+    assert rules[KLSpikeRule].floor == pytest.approx(0.16)  # 2 x target_kl
+
+
 def test_alerts_off_writes_nothing(tmp_path):
     spec = run.resolve("random", "CartPole-v1", sets={"alerts": "false", "eval_episodes": 1},
                        flags={"total_steps": 100})

@@ -41,6 +41,8 @@ from rlplaybook.nets.q_networks import NumpyQ, QNetwork
 @dataclass
 class DQNConfig(OffPolicyConfig):
     lr: float = param(1e-4, "Adam learning rate", min=0.0, min_exclusive=True)
+    lr_schedule: Literal["constant", "linear", "cosine"] = param(
+        "constant", "learning-rate decay from lr to 0 over the run")
     buffer_size: int = param(100_000, "replay capacity in transitions", min=1)
     learning_starts: int = param(1_000, "env steps of uniformly random actions before learning", min=0)
     batch_size: int = param(32, "transitions per gradient step", min=1)
@@ -169,6 +171,7 @@ class DQN(OffPolicyAgent):
     # ---- learning -------------------------------------------------------------------
     def learn(self, batch, record: bool) -> dict[str, torch.Tensor]:
         c = self.config
+        self.optimizer.lr = anneal(c.lr_schedule, c.lr, 0.0, self.progress)
         if c.noisy:
             self.q_net.reset_noise()
             self.target_net.reset_noise()

@@ -69,16 +69,11 @@ class AlertsExtension(Extension):
     def __init__(self, config: AlertsConfig, spec: Any) -> None:
         super().__init__(config, spec)
         self.backend: AlertsBackend | None = None
-        self.action_space: Any = None
-
-    def wrap_agent(self, agent: Any, obs_space: Any, action_space: Any) -> Any:
-        self.action_space = action_space  # the entropy rule judges by the policy's kind
-        return agent
 
     def _action_space(self) -> Any:
-        if self.action_space is not None:
-            return self.action_space
-        # Ray runs build their agents without extensions: read the space off a probe env
+        """The entropy rule judges by the policy's kind: read the action space off a probe env
+        (not through wrap_agent, which Ray runs do not call and which would bar alerts from
+        --ray-workers)."""
         from rlplaybook.envs.make import make_env
 
         trainer = self.spec.trainer
@@ -86,7 +81,7 @@ class AlertsExtension(Extension):
             from rlplaybook.envs.sources import env_options
 
             env = make_env(self.spec.env, trainer.env_kwargs, trainer.frame_stack, **env_options(trainer))
-        except Exception:  # any failure: an unknown kind only narrows the entropy rule
+        except Exception:  # any failure: an unknown kind leaves the entropy rule its relative test
             return None
         try:
             return env.action_space
