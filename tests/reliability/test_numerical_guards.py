@@ -2,6 +2,8 @@
 `nan_patience` in a row rolls back to the last checkpoint with learning rates x
 `nan_lr_factor`; a relapse after `nan_rollbacks` rollbacks stops with NonFiniteError."""
 
+import os
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -145,6 +147,12 @@ def test_a_streak_rolls_back_with_a_lower_learning_rate(tmp_path, capsys):
     assert len(rollback) == 1 and rollback[0]["time/steps"] == 400  # back to step_400
     assert rollback[0]["optim/nan_count"] == 4 and rollback[0]["optim/lr_factor"] == 0.25
     assert "rolled back to step_000000000400.pt" in capsys.readouterr().err
+    # the rollback survives a resume: its count and the lowered learning rate
+    os.unlink(os.path.join(run_dir, "checkpoints", "final.pt"))
+    again = Grab()
+    run.resume(run_dir, console=False, callbacks=[again])
+    assert again.trainer.rollbacks == 1
+    assert again.trainer.agent.config.lr == pytest.approx(7e-4 * 0.25)
 
 
 def test_a_relapse_after_the_rollback_stops_with_a_clear_error(tmp_path):

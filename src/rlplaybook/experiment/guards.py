@@ -65,10 +65,11 @@ def innermost(agent: Any) -> Any:
     return agent
 
 
-def scale_learning_rates(agent: Any, factor: float) -> list[str]:
+def scale_learning_rates(agent: Any, factor: float, optimizers: bool = True) -> list[str]:
     """Multiply every learning rate the agent uses by `factor`: its config fields named
     `lr` / `*_lr` (on-policy schedules read them every update) and the optimizers it holds
-    (torch optimizers' param groups, FlatAdam's `lr`). Returns what was changed."""
+    (torch optimizers' param groups, FlatAdam's `lr`; not with `optimizers=False`, for a
+    resume, where their state dicts already carry the lowered rates). Returns what changed."""
     from rlplaybook.nets.flat import FlatAdam
 
     changed = []
@@ -81,7 +82,7 @@ def scale_learning_rates(agent: Any, factor: float) -> list[str]:
                 if isinstance(value, float):
                     setattr(config, f.name, value * factor)
                     changed.append(f"config.{f.name}")
-    for name, value in vars(inner).items():
+    for name, value in vars(inner).items() if optimizers else ():
         if isinstance(value, FlatAdam):
             value.lr *= factor
             changed.append(name)

@@ -41,6 +41,7 @@ from rlplaybook.experiment.callbacks import Callback, CheckpointCallback, EvalCa
 from rlplaybook.experiment.checkpoint import atomic_write_text, latest_checkpoint, load_checkpoint
 from rlplaybook.experiment.evaluation import eval_seed, evaluate
 from rlplaybook.experiment.extensions import build_extensions, extension_classes
+from rlplaybook.experiment.guards import scale_learning_rates
 from rlplaybook.experiment.rundir import (
     LOCK_NAME,
     RunLock,
@@ -344,6 +345,9 @@ def resume(
         agent = build_agent(spec, extensions)
         _check_compatible(ckpt, spec)
         load_agent_state(agent, ckpt, ckpt_path)
+        rollbacks = int(ckpt["trainer"].get("rollbacks", 0))
+        if rollbacks:  # NaN rollbacks lowered the config learning rates; the optimizers carry theirs
+            scale_learning_rates(agent, spec.trainer.nan_lr_factor ** rollbacks, optimizers=False)
         _truncate_metrics(os.path.join(run_dir, "metrics.jsonl"), done,
                           ckpt["trainer"].get("metrics_lines"))
         envs = make_train_envs(spec, extensions)

@@ -243,10 +243,10 @@ class Trainer:
             raise NonFiniteError(f"{what} at step {self.steps} and no step checkpoint to roll back "
                                  f"to (set checkpoint_every); stopping")
         ckpt = load_checkpoint(files[-1])
-        nan_total = self.nan_count()
+        nan_total, rollbacks = self.nan_count(), self.rollbacks
         self.agent.load_state_dict(ckpt["agent"])
         self.load_state_dict(ckpt["trainer"])
-        self.rollbacks += 1
+        self.rollbacks = rollbacks + 1  # the checkpoint predates this rollback
         inner = innermost(self.agent)
         if hasattr(inner, "nan_streak"):
             inner.nan_streak = 0  # a fresh start from the checkpoint
@@ -332,6 +332,7 @@ class Trainer:
             "python_rng": random.getstate(),
             "diagnostics": dict(self._diagnostics),
             "env_nan_count": self.env_nan_count,
+            "rollbacks": self.rollbacks,  # resume lowers the config learning rates again
             "metrics_lines": self.logger.jsonl_lines,  # resume cuts metrics.jsonl back to these
             "last_eval": (None if self.last_eval is None else  # the summary's eval/ part
                           {k: v for k, v in self.last_eval.items() if not k.startswith("time/")}),
@@ -365,6 +366,7 @@ class Trainer:
             random.setstate(_python_rng_from(state["python_rng"]))
         self._diagnostics = dict(state.get("diagnostics", {}))
         self.env_nan_count = int(state.get("env_nan_count", 0))
+        self.rollbacks = int(state.get("rollbacks", 0))
         last_eval = state.get("last_eval")
         self.last_eval = dict(last_eval) if last_eval is not None else None
         self._env_state = state.get("env", {"snapshots": None, "refused": "an older checkpoint"})
