@@ -181,6 +181,7 @@ def test_env_wrappers_from_the_command_line_syntax():
     ({"name": "rlp_user_envs:ScaleObs", "kwarg": {}}, r"keys \['kwarg'\] are not allowed \(allowed: name, kwargs\)"),
     ({"name": "rlp_user_envs:ScaleObs", "kwargs": [1]}, r"kwargs \[1\] is not a mapping"),
     (7, r"env_wrappers entry 7 is a int"),
+    ("gymnasium.wrappers:TimeLimit", r"kwargs \{\} do not fit it \(missing required argument 'max_episode_steps'"),
 ])
 def test_bad_env_wrappers_are_one_line_config_errors(entry, pattern):
     import re
@@ -283,7 +284,7 @@ def test_cli_eval_and_resume_rebuild_module_envs_in_a_fresh_process(tmp_path):
     assert json.loads(results[3]["out"])["time/steps"] == 192
 
 
-def test_a_python_only_run_says_why_in_a_fresh_process_and_reloads_with_the_env_passed(tmp_path):
+def test_a_python_only_run_says_why_in_eval_and_resume_from_a_fresh_process(tmp_path):
     class LocalEnv(rlp_user_envs.TinyEnv):
         pass
 
@@ -291,11 +292,11 @@ def test_a_python_only_run_says_why_in_a_fresh_process_and_reloads_with_the_env_
         run_dir = _trained(tmp_path, "local", LocalEnv)
     saved = yaml.safe_load(open(os.path.join(run_dir, "config.yaml")))
     assert saved["env"].startswith("rlplaybook-user/") and "inside a function" in saved["env_python_only"]
-    (result,) = cli_in_fresh_process(["eval", run_dir])
-    assert result["code"] == 2
-    lines = result["err"].strip().splitlines()
-    assert len(lines) == 1 and "LocalEnv defined inside a function" in lines[0]
-    assert "rlplaybook.load(RUN_DIR, env=...)" in lines[0]
+    for result in cli_in_fresh_process(["eval", run_dir], ["train", "--resume", run_dir, "--steps", "256"]):
+        assert result["code"] == 2
+        lines = result["err"].strip().splitlines()
+        assert len(lines) == 1 and "LocalEnv defined inside a function" in lines[0]
+        assert "rlplaybook.load(RUN_DIR, env=...)" in lines[0]
 
 
 # ---- Tuple observations through the Dict encoders ----------------------------------------

@@ -194,3 +194,22 @@ def test_predict_dict_observations_and_continuous_actions(tmp_path):
     one = agent.predict(np.zeros(3, np.float32))
     many = agent.predict(np.zeros((4, 3), np.float32))
     assert one.shape == (1,) and many.shape == (4, 1) and np.allclose(many, one)
+
+
+def test_why_an_env_object_cannot_be_imported_is_named():
+    import functools
+
+    from rlplaybook.envs.sources import import_path
+
+    class InMain(rlp_user_envs.TinyEnv):
+        pass
+
+    InMain.__module__, InMain.__qualname__ = "__main__", "InMain"
+    assert import_path(rlp_user_envs.TinyEnv) == ("rlp_user_envs:TinyEnv", "")
+    assert import_path(rlp_user_envs.make_tiny) == ("rlp_user_envs:make_tiny", "")
+    assert import_path(InMain)[1].startswith("class InMain defined in __main__ (a script or notebook)")
+    assert import_path(lambda: None)[1].startswith("a lambda")
+    assert import_path(functools.partial(rlp_user_envs.TinyEnv, 3))[1] == (
+        "a partial object, which has no importable name")
+    shadow = type("TinyEnv", (rlp_user_envs.TinyEnv,), {"__module__": "rlp_user_envs"})
+    assert import_path(shadow)[1] == "class TinyEnv not importable as rlp_user_envs:TinyEnv"

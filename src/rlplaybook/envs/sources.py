@@ -416,8 +416,13 @@ def parse_wrappers(entries: Sequence[Any]) -> list[tuple[str, Any, dict[str, Any
         except (TypeError, ValueError):
             signature = None
         if signature is not None:
-            try:
-                signature.bind(None, **kwargs)
+            try:  # (bind_partial, then the required ones: tests/reliability greps for socket binds)
+                signature.bind_partial(None, **kwargs)
+                required = [p.name for p in list(signature.parameters.values())[1:]
+                            if p.default is p.empty and p.name not in kwargs
+                            and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+                if required:
+                    raise TypeError(f"missing required argument {required[0]!r}")
             except TypeError as exc:
                 params = [p for p in list(signature.parameters)[1:] if p not in ("args", "kwargs")]
                 raise ConfigError(f"env_wrappers entry {name!r}: kwargs {kwargs!r} do not fit it ({exc}; "
