@@ -93,7 +93,7 @@ class Policy:
         from rlplaybook.envs.sources import env_options
 
         t = self.spec.trainer
-        return make_env(self.spec.env, t.env_kwargs, t.frame_stack, **env_options(t), **make_kwargs)
+        return make_env(self.spec.env, **env_options(t), **make_kwargs)
 
     def reset(self) -> None:
         """Forget a recurrent agent's memory (the next `predict` starts new episodes)."""
@@ -135,8 +135,7 @@ class Policy:
 
         t = self.spec.trainer
         result = evaluate(self.agent, self.spec.env, episodes or t.eval_episodes,
-                          seed=eval_seed(t.seed), env_kwargs=t.env_kwargs, frame_stack=t.frame_stack,
-                          wrap=env_wrap(self.spec, False), **env_options(t))
+                          seed=eval_seed(t.seed), wrap=env_wrap(self.spec, False), **env_options(t))
         result["time/steps"] = self.steps
         return result
 

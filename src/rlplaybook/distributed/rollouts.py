@@ -291,6 +291,7 @@ def train_distributed(spec: Any, run_dir: str, workers: int, envs_per_worker: in
 
     import yaml
 
+    from rlplaybook.envs.sources import env_options
     from rlplaybook.experiment.checkpoint import atomic_write_text, save_checkpoint
     from rlplaybook.experiment.evaluation import eval_seed, evaluate
     from rlplaybook.experiment.extensions import build_extensions
@@ -325,8 +326,7 @@ def train_distributed(spec: Any, run_dir: str, workers: int, envs_per_worker: in
                             "episode/return_median": float(np.median(window))})
             logger.log(row, trainer.steps)
         result = evaluate(trainer.learner, spec.env, spec.trainer.eval_episodes,
-                          seed=eval_seed(spec.trainer.seed), env_kwargs=spec.trainer.env_kwargs,
-                          frame_stack=spec.trainer.frame_stack)
+                          seed=eval_seed(spec.trainer.seed), **env_options(spec.trainer))
         logger.log(result, trainer.steps)
         save_checkpoint(os.path.join(run_dir, "checkpoints", "final.pt"),
                         {**_checkpoint_meta(trainer.spec), "steps": trainer.steps,

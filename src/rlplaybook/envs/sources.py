@@ -466,9 +466,12 @@ def drop_obs_keys(env: gym.Env, keys: Sequence[str], env_label: str) -> gym.Env:
     return gym.wrappers.FilterObservation(env, keep)
 
 
-def env_options(cfg: Any) -> dict[str, tuple]:
-    """The trainer fields that rebuild an env (for make_env / make_vec_env / evaluate)."""
-    return {"env_imports": tuple(getattr(cfg, "env_imports", ())),
+def env_options(cfg: Any) -> dict[str, Any]:
+    """The trainer fields that rebuild a run's env, as keyword arguments of make_env,
+    make_vec_env and evaluate: the one place that lists them."""
+    return {"env_kwargs": dict(getattr(cfg, "env_kwargs", None) or {}),
+            "frame_stack": int(getattr(cfg, "frame_stack", 1)),
+            "env_imports": tuple(getattr(cfg, "env_imports", ())),
             "env_wrappers": tuple(getattr(cfg, "env_wrappers", ())),
             "drop_obs_keys": tuple(getattr(cfg, "drop_obs_keys", ()))}
 

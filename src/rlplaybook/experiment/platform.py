@@ -80,7 +80,7 @@ class AlertsExtension(Extension):
         try:
             from rlplaybook.envs.sources import env_options
 
-            env = make_env(self.spec.env, trainer.env_kwargs, trainer.frame_stack, **env_options(trainer))
+            env = make_env(self.spec.env, **env_options(trainer))
         except Exception:  # any failure: an unknown kind leaves the entropy rule its relative test
             return None
         try:

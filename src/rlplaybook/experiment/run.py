@@ -186,8 +186,7 @@ def env_wrap(spec: RunSpec, training: bool, extensions: Sequence[Any] | None = N
 
 
 def make_train_envs(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
-    return make_vec_env(spec.env, spec.trainer.n_envs, spec.trainer.env_kwargs,
-                        spec.trainer.vectorization, frame_stack=spec.trainer.frame_stack,
+    return make_vec_env(spec.env, spec.trainer.n_envs, vectorization=spec.trainer.vectorization,
                         wrap=env_wrap(spec, True, extensions), step_timeout=spec.trainer.step_timeout,
                         **env_options(spec.trainer))
 
@@ -195,8 +194,7 @@ def make_train_envs(spec: RunSpec, extensions: Sequence[Any] | None = None) -> A
 def make_single_env(spec: RunSpec) -> Any:
     """One env built as the run builds each of its envs (imports, wrappers, dropped keys,
     frame stack), without the extensions' wrappers."""
-    return make_env(spec.env, spec.trainer.env_kwargs, spec.trainer.frame_stack,
-                    **env_options(spec.trainer))
+    return make_env(spec.env, **env_options(spec.trainer))
 
 
 def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
@@ -371,10 +369,11 @@ def resume(
 
 def _config_changes(before: Mapping[str, Any], after: Mapping[str, Any]) -> list[str]:
     """'key: old -> new' for every field that differs (total_steps is the budget, which
-    --steps extends, not a change of the run)."""
+    --steps extends, not a change of the run; a field the checkpoint does not know is one
+    added to the library since, which the run could not have set)."""
     out = []
     for key in sorted(set(before) | set(after)):
-        if key == "total_steps":
+        if key == "total_steps" or key not in before:
             continue
         old, new = before.get(key, "(absent)"), after.get(key, "(absent)")
         if old != new:
@@ -540,8 +539,7 @@ def evaluate_run(run_dir: str, episodes: int | None = None,
     """Reload the saved agent and evaluate it greedily on the run's evaluation seeds."""
     spec, agent, ckpt = load_run(run_dir, checkpoint, env)
     result = evaluate(agent, spec.env, episodes or spec.trainer.eval_episodes,
-                      seed=eval_seed(spec.trainer.seed), env_kwargs=spec.trainer.env_kwargs,
-                      frame_stack=spec.trainer.frame_stack, wrap=env_wrap(spec, False),
+                      seed=eval_seed(spec.trainer.seed), wrap=env_wrap(spec, False),
                       **env_options(spec.trainer))
     result["time/steps"] = int(ckpt["steps"])
     return result

@@ -301,18 +301,11 @@ class Trainer:
 
     # ---- services the callbacks use -------------------------------------------------
     def evaluate(self, episodes: int | None = None) -> dict[str, float]:
-        from rlplaybook.envs.sources import env_options  # env_imports, env_wrappers, drop_obs_keys
+        from rlplaybook.envs.sources import env_options
 
-        result = evaluate(
-            self.agent,
-            self.env_id,
-            episodes or self.config.eval_episodes,
-            seed=eval_seed(self.config.seed),
-            env_kwargs=self.config.env_kwargs,
-            frame_stack=self.config.frame_stack,
-            wrap=self.eval_wrap,
-            **env_options(self.config),
-        )
+        result = evaluate(self.agent, self.env_id, episodes or self.config.eval_episodes,
+                          seed=eval_seed(self.config.seed), wrap=self.eval_wrap,
+                          **env_options(self.config))
         result["time/wall_clock"] = self.wall_clock()
         self.last_eval = result
         self.logger.log(result, self.steps)

@@ -45,7 +45,7 @@ def record_videos(run_dir: str, out_dir: str | None = None, episodes: int = 1,
     spec, agent, ckpt = load_run(run_dir, checkpoint, env)
     trainer = spec.trainer
     options = env_options(trainer)
-    probe = make_env(spec.env, trainer.env_kwargs, trainer.frame_stack, **options)
+    probe = make_env(spec.env, **options)
     try:
         modes = list(probe.metadata.get("render_modes") or [])
     finally:
@@ -65,13 +65,12 @@ def record_videos(run_dir: str, out_dir: str | None = None, episodes: int = 1,
         return gym.wrappers.RecordVideo(env, out_dir, episode_trigger=lambda i: i < episodes,
                                        name_prefix=prefix, disable_logger=True)
 
-    kwargs = {**(trainer.env_kwargs or {}), "render_mode": "rgb_array"}
+    options["env_kwargs"] = {**options["env_kwargs"], "render_mode": "rgb_array"}
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*Overwriting existing videos.*")
         try:
-            result = evaluate(agent, spec.env, episodes, seed=eval_seed(trainer.seed), env_kwargs=kwargs,
-                              max_parallel=1, frame_stack=trainer.frame_stack, wrap=wrap,
-                              prefix="video", **options)
+            result = evaluate(agent, spec.env, episodes, seed=eval_seed(trainer.seed), max_parallel=1,
+                              wrap=wrap, prefix="video", **options)
         except gym.error.DependencyNotInstalled as exc:  # e.g. pygame, drawn at the first frame
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise EnvError(f"env {spec.env!r} cannot render frames here: {first} "

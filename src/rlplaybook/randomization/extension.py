@@ -27,6 +27,7 @@ import numpy as np
 
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError
+from rlplaybook.envs.sources import env_options
 from rlplaybook.experiment.callbacks import Callback, Periodic
 from rlplaybook.experiment.evaluation import eval_seed, evaluate
 from rlplaybook.experiment.extensions import Extension
@@ -154,8 +155,8 @@ class HeldOutEval(Periodic):
     def fire(self, trainer: Any) -> None:
         t = trainer.config
         result = evaluate(trainer.agent, trainer.env_id, t.eval_episodes,
-                          seed=eval_seed(t.seed) + HELDOUT_SEED_OFFSET, env_kwargs=t.env_kwargs,
-                          frame_stack=t.frame_stack, wrap=self.ext.heldout_wrap, prefix="eval_heldout")
+                          seed=eval_seed(t.seed) + HELDOUT_SEED_OFFSET, wrap=self.ext.heldout_wrap,
+                          prefix="eval_heldout", **env_options(t))
         self.last, self._done_at = result, trainer.steps
         trainer.logger.log(result, trainer.steps)
 
@@ -177,7 +178,7 @@ class RandomizationExtension(Extension):
         from rlplaybook.envs.make import make_env
 
         c = config
-        env = make_env(spec.env, spec.trainer.env_kwargs, spec.trainer.frame_stack)
+        env = make_env(spec.env, **env_options(spec.trainer))
         try:
             allowed = env_parameters(env)
             self.nominal = {**allowed, **getattr(env.unwrapped, "params", {})}

@@ -110,11 +110,12 @@ class ConstraintExtension(Extension):
 
     def wrap_agent(self, agent: Any, obs_space: Any, action_space: Any) -> Any:
         from rlplaybook.envs.make import make_env
+        from rlplaybook.envs.sources import env_options
         from rlplaybook.safe.lagrange import LagrangeMultiplier
         from rlplaybook.safe.wrapper import LagrangianAgent
 
         c, trainer = self.config, self.spec.trainer
-        env = make_env(self.spec.env, trainer.env_kwargs, trainer.frame_stack)
+        env = make_env(self.spec.env, **env_options(trainer))
         try:  # fail before the run directory exists, not at the first training step
             env.reset(seed=trainer.seed)
             env.action_space.seed(trainer.seed)

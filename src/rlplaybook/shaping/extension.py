@@ -135,8 +135,9 @@ class ShapingExtension(Extension):
         self._potential = function_potential(c.shaping_function) if c.shaping == "function" else None
         if c.shaping == "distance":
             from rlplaybook.envs.make import make_env
+            from rlplaybook.envs.sources import env_options
 
-            env = make_env(spec.env, spec.trainer.env_kwargs, spec.trainer.frame_stack)
+            env = make_env(spec.env, **env_options(spec.trainer))
             try:
                 self._potential = goal_distance_potential(env, spec.env)
             finally:
