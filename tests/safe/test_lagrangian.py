@@ -153,6 +153,9 @@ def test_a_constrained_run_logs_cost_metrics_and_evaluates_the_constraint(tmp_pa
     assert len(evals) == 2  # at 128 and at the end (256)
     assert {"eval/cost_return", "eval/cost_satisfied", "eval/return_mean"} <= set(summary)
     assert 0.0 <= summary["eval/cost_satisfied"] <= 1.0
+    assert all("eval/return_mean" in r for r in evals)  # one evaluation, one line
+    again = run.evaluate_run(run_dir)  # `rlplaybook eval` reports the same constraint metrics
+    assert again["eval/cost_return"] == summary["eval/cost_return"]
 
 
 def test_greedy_eval_cost_matches_a_hand_count(tmp_path):
@@ -169,11 +172,12 @@ def test_greedy_eval_cost_matches_a_hand_count(tmp_path):
         def act(self, obs, deterministic=False):
             return np.ones(len(obs), dtype=np.int64)
 
-    wrap = run.env_wrap(spec, False, [ext])
-    result = evaluate(Right(), spec.env, 5, seed=0, wrap=wrap)
+    result = evaluate(Right(), spec.env, 5, seed=0, observers=ext.eval_observers())
     assert result["eval/episodes"] == 5
-    costs = ext.eval_costs(5)
-    assert costs == {"eval/cost_return": 3.0, "eval/cost_satisfied": 0.0}
+    assert result["eval/cost_return"] == 3.0 and result["eval/cost_satisfied"] == 0.0
+    # summed per counted episode, whatever the number of parallel slots
+    three = evaluate(Right(), spec.env, 3, seed=0, observers=ext.eval_observers(), prefix="x")
+    assert (three["x/episodes"], three["x/cost_return"]) == (3, 3.0)
 
 
 # ---- bad inputs ----------------------------------------------------------------------------

@@ -1,5 +1,11 @@
 """Greedy evaluation on a separate vector env with fixed seeds, so every evaluation of a
-run sees the same start states and differences between evaluations are the agent's."""
+run sees the same start states and differences between evaluations are the agent's.
+
+`evaluate` is the one place that decides which episodes count (a quota per env, so the
+result does not depend on which env finishes first). Whatever else an evaluation reports
+about those episodes comes through an `EvalObserver`: it names a per-step info key to sum
+over each counted episode and turns the sums into metrics of the same result (the
+constraint extension's `eval/cost_return`)."""
 
 from __future__ import annotations
 
@@ -20,6 +26,27 @@ def eval_seed(seed: int) -> int:
     return seed + EVAL_SEED_OFFSET
 
 
+class EvalObserver:
+    """Sums `info[info_key]` over each counted evaluation episode; `metrics(sums, prefix)`
+    turns the per-episode sums (in the order the episodes were counted) into result keys."""
+
+    info_key: str = ""
+
+    def metrics(self, sums: np.ndarray, prefix: str) -> dict[str, float]:
+        raise NotImplementedError
+
+
+def _step_values(info: dict, key: str, done: np.ndarray) -> np.ndarray:
+    """info[key] per env for this step. An env whose episode just ended reports its last
+    step under info["final_info"] (SAME_STEP autoreset: `info` already holds the reset's)."""
+    out = np.zeros(len(done))
+    for source, rows in ((info, ~done), (info.get("final_info", {}), done)):
+        if key in source:
+            present = np.asarray(source.get(f"_{key}", np.ones(len(done), bool)), dtype=bool) & rows
+            out[present] = np.asarray(source[key], dtype=np.float64)[present]
+    return out
+
+
 def evaluate(
     agent: Any,
     env_id: str,
@@ -30,6 +57,7 @@ def evaluate(
     frame_stack: int = 1,
     wrap: Callable[[Any, int], Any] | None = None,
     prefix: str = "eval",
+    observers: Sequence[EvalObserver] = (),
     env_imports: Sequence[str] = (),
     env_wrappers: Sequence[Any] = (),
     drop_obs_keys: Sequence[str] = (),
@@ -54,6 +82,9 @@ def evaluate(
         starts = np.ones(k, dtype=bool)
         obs_ok = finite_checker(envs.single_observation_space)
         nan_steps = 0
+        keys = sorted({o.info_key for o in observers})
+        running = {key: np.zeros(k) for key in keys}  # this episode's sum, per env
+        sums: dict[str, list[float]] = {key: [] for key in keys}  # per counted episode
         while not (finished >= quota).all():
             if recurrent:
                 action = agent.act(obs, deterministic=True, episode_starts=starts)
@@ -69,16 +100,22 @@ def evaluate(
             starts = terminated | truncated
             ep_return += reward
             ep_length += 1
-            for i in np.flatnonzero(terminated | truncated):
+            for key in keys:
+                running[key] += _step_values(info, key, starts)
+            for i in np.flatnonzero(starts):
                 if finished[i] < quota[i]:
                     returns.append(float(ep_return[i]))
                     lengths.append(int(ep_length[i]))
+                    for key in keys:
+                        sums[key].append(float(running[key][i]))
                     final_info = info.get("final_info", {})
                     if "is_success" in final_info:
                         successes.append(float(final_info["is_success"][i]))
                     finished[i] += 1
                 ep_return[i] = 0.0
                 ep_length[i] = 0
+                for key in keys:
+                    running[key][i] = 0.0
     finally:
         envs.close()
     r = np.asarray(returns)
@@ -92,4 +129,6 @@ def evaluate(
         out[f"{prefix}/success_rate"] = float(np.mean(successes))
     if nan_steps:
         out[f"{prefix}/nan_count"] = nan_steps
+    for observer in observers:
+        out.update(observer.metrics(np.asarray(sums[observer.info_key]), prefix))
     return out

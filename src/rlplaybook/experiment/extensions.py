@@ -11,7 +11,9 @@ each an `Extension`: a config dataclass whose fields join the run's flat namespa
   (`core.agent.AgentWrapper`): reward terms, intrinsic bonuses, Lagrangian penalties;
 - `callbacks()`  Trainer callbacks (schedulers that react to finished episodes,
   held-out evaluations);
-- `backends(run_dir)`  Logger backends (MLflow, W&B, alerts).
+- `backends(run_dir)`  Logger backends (MLflow, W&B, alerts);
+- `eval_observers()`  `evaluation.EvalObserver`s: per-episode sums of an info key over the
+  episodes `evaluate` counts, reported in the evaluation's own result (costs).
 
 An extension whose `enabled(config)` is False is never built, so a plain run pays
 nothing. Extensions are listed here by import path, imported when a run is resolved.
@@ -59,6 +61,9 @@ class Extension:
         return []
 
     def backends(self, run_dir: str) -> list[Any]:
+        return []
+
+    def eval_observers(self) -> list[Any]:
         return []
 
     def summary(self) -> dict[str, Any]:

@@ -185,6 +185,10 @@ def env_wrap(spec: RunSpec, training: bool, extensions: Sequence[Any] | None = N
     return wrap
 
 
+def eval_observers(extensions: Sequence[Any]) -> list[Any]:
+    return [o for ext in extensions for o in ext.eval_observers()]
+
+
 def make_train_envs(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
     return make_vec_env(spec.env, spec.trainer.n_envs, vectorization=spec.trainer.vectorization,
                         wrap=env_wrap(spec, True, extensions), step_timeout=spec.trainer.step_timeout,
@@ -422,7 +426,8 @@ def _run(spec, agent, envs, logger, run_dir, callbacks, extensions,
     ]
     trainer = Trainer(agent, envs, trainer_cfg, spec.env, logger, run_dir, all_callbacks,
                       checkpoint_meta=_checkpoint_meta(spec),
-                      eval_wrap=env_wrap(spec, False, extensions))
+                      eval_wrap=env_wrap(spec, False, extensions),
+                      eval_observers=eval_observers(extensions))
     if trainer_state is not None:
         trainer.load_state_dict(trainer_state)
     try:
@@ -538,8 +543,9 @@ def evaluate_run(run_dir: str, episodes: int | None = None,
                  checkpoint: str | None = None, env: Any = None) -> dict[str, Any]:
     """Reload the saved agent and evaluate it greedily on the run's evaluation seeds."""
     spec, agent, ckpt = load_run(run_dir, checkpoint, env)
+    extensions = build_extensions(spec)
     result = evaluate(agent, spec.env, episodes or spec.trainer.eval_episodes,
-                      seed=eval_seed(spec.trainer.seed), wrap=env_wrap(spec, False),
-                      **env_options(spec.trainer))
+                      seed=eval_seed(spec.trainer.seed), wrap=env_wrap(spec, False, extensions),
+                      observers=eval_observers(extensions), **env_options(spec.trainer))
     result["time/steps"] = int(ckpt["steps"])
     return result

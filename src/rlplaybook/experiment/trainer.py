@@ -94,6 +94,7 @@ class Trainer:
         callbacks: Sequence[Callback] = (),
         checkpoint_meta: dict[str, Any] | None = None,
         eval_wrap: Any = None,
+        eval_observers: Sequence[Any] = (),
     ) -> None:
         self.agent = agent
         self.envs = envs
@@ -104,6 +105,7 @@ class Trainer:
         self.callbacks = list(callbacks)
         self.checkpoint_meta = dict(checkpoint_meta or {})
         self.eval_wrap = eval_wrap  # extensions' wrappers for the evaluation env
+        self.eval_observers = list(eval_observers)  # what extensions sum over eval episodes
         self.n_envs = envs.num_envs
         self.steps = 0
         self.episodes = 0
@@ -305,7 +307,7 @@ class Trainer:
 
         result = evaluate(self.agent, self.env_id, episodes or self.config.eval_episodes,
                           seed=eval_seed(self.config.seed), wrap=self.eval_wrap,
-                          **env_options(self.config))
+                          observers=self.eval_observers, **env_options(self.config))
         result["time/wall_clock"] = self.wall_clock()
         self.last_eval = result
         self.logger.log(result, self.steps)

@@ -156,7 +156,7 @@ class HeldOutEval(Periodic):
         t = trainer.config
         result = evaluate(trainer.agent, trainer.env_id, t.eval_episodes,
                           seed=eval_seed(t.seed) + HELDOUT_SEED_OFFSET, wrap=self.ext.heldout_wrap,
-                          prefix="eval_heldout", **env_options(t))
+                          prefix="eval_heldout", observers=trainer.eval_observers, **env_options(t))
         self.last, self._done_at = result, trainer.steps
         trainer.logger.log(result, trainer.steps)
 

@@ -13,15 +13,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import EnvError
-from rlplaybook.experiment.callbacks import Periodic
+from rlplaybook.experiment.evaluation import EvalObserver
 from rlplaybook.experiment.extensions import Extension
-
-EVAL_PARALLEL = 8  # experiment.evaluation.evaluate's max_parallel: its per-env episode quotas
 
 
 @dataclass
@@ -36,45 +33,20 @@ class ConstraintConfig:
     lagrange_episodes: int = param(10, "finished episodes per multiplier step (their mean is J_C)", min=1)
 
 
-class CostRecorder(gym.Wrapper):
-    """Evaluation env wrapper: each finished episode's cost return, appended to `sink`."""
+class CostObserver(EvalObserver):
+    """The greedy policy's cost return J_C over exactly the episodes `evaluate` counts, and
+    the share of them within the limit."""
 
-    def __init__(self, env: gym.Env, sink: list[float]) -> None:
-        super().__init__(env)
-        self.sink, self.total = sink, 0.0
+    info_key = "cost"
 
-    def reset(self, **kwargs):
-        self.total = 0.0
-        return self.env.reset(**kwargs)
+    def __init__(self, cost_limit: float) -> None:
+        self.cost_limit = cost_limit
 
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        if "cost" not in info:
-            raise EnvError(f"the constraint needs a per-step cost in info['cost']; {self.env} gave "
-                           f"info keys {sorted(info)}")
-        self.total += float(info["cost"])
-        if terminated or truncated:
-            self.sink.append(self.total)
-        return obs, reward, terminated, truncated, info
-
-
-class CostEvaluation(Periodic):
-    """After each evaluation (it runs right after EvalCallback, on the same steps), report the
-    greedy policy's cost return from the recorded evaluation episodes."""
-
-    def __init__(self, extension: ConstraintExtension, every: int) -> None:
-        super().__init__(every)
-        self.extension = extension
-
-    def fire(self, trainer: Any) -> None:
-        result = self.extension.eval_costs(trainer.config.eval_episodes)
-        if result:
-            if trainer.last_eval is not None:
-                trainer.last_eval.update(result)
-            trainer.logger.log(result, trainer.steps)
-
-    def on_end(self, trainer: Any) -> None:
-        self.fire(trainer)
+    def metrics(self, sums: np.ndarray, prefix: str) -> dict[str, float]:
+        if not sums.size:
+            return {}
+        return {f"{prefix}/cost_return": float(sums.mean()),
+                f"{prefix}/cost_satisfied": float((sums <= self.cost_limit + 1e-9).mean())}
 
 
 class ConstraintExtension(Extension):
@@ -85,28 +57,8 @@ class ConstraintExtension(Extension):
     def enabled(cls, config: ConstraintConfig) -> bool:
         return config.cost_limit is not None
 
-    def __init__(self, config: ConstraintConfig, spec: Any) -> None:
-        super().__init__(config, spec)
-        self.eval_episodes: dict[int, list[float]] = {}
-
-    def wrap_env(self, env: Any, index: int, training: bool) -> Any:
-        if training:
-            return env
-        # a fresh evaluation vector env rebuilds its slots: start their records afresh
-        self.eval_episodes[index] = []
-        return CostRecorder(env, self.eval_episodes[index])
-
-    def eval_costs(self, episodes: int) -> dict[str, float]:
-        """Cost returns of the episodes `evaluate` counted (its first quota per env slot)."""
-        k = min(episodes, EVAL_PARALLEL)
-        costs = [c for i in range(k)
-                 for c in self.eval_episodes.get(i, [])[: episodes // k + (i < episodes % k)]]
-        self.eval_episodes = {}
-        if not costs:
-            return {}
-        costs_arr = np.asarray(costs)
-        return {"eval/cost_return": float(costs_arr.mean()),
-                "eval/cost_satisfied": float((costs_arr <= self.config.cost_limit + 1e-9).mean())}
+    def eval_observers(self) -> list[Any]:
+        return [CostObserver(self.config.cost_limit)]
 
     def wrap_agent(self, agent: Any, obs_space: Any, action_space: Any) -> Any:
         from rlplaybook.envs.make import make_env
@@ -129,5 +81,3 @@ class ConstraintExtension(Extension):
                       if c.lagrangian else None)
         return LagrangianAgent(agent, multiplier, trainer.n_envs, c.lagrange_episodes, self.spec.env)
 
-    def callbacks(self) -> list[Any]:
-        return [CostEvaluation(self, self.spec.trainer.eval_every)]
