@@ -52,12 +52,20 @@ def resume(run_dir: str, steps: int | None = None, *, env: Any = None, console: 
 
 
 def load(run_dir: str, *, env: Any = None, checkpoint: str | None = None) -> Policy:
-    """The trained agent of `run_dir` (latest checkpoint, or `checkpoint`), ready to predict.
+    """The trained agent of `run_dir` (latest checkpoint, or `checkpoint`), ready to predict;
+    `run_dir` may also be a file written by `rlplaybook export`.
 
     A run trained on a Python object that no other process can import (config.yaml's
     `env_python_only` says why) needs that object again: `load(run_dir, env=MyEnv)`."""
+    import os
+
     from rlplaybook.experiment import run
 
+    if os.path.isfile(run_dir):
+        from rlplaybook.experiment.export import load_model
+
+        spec, agent, model = load_model(run_dir, env)
+        return Policy(spec, agent, int(model["steps"]), None)
     spec, agent, ckpt = run.load_run(run_dir, checkpoint, env)
     return Policy(spec, agent, int(ckpt.get("steps", 0)), run_dir)
 

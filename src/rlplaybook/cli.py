@@ -88,6 +88,11 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
                    help="episodes to record with --video (default 1)")
     p.add_argument("--json", action="store_true")
 
+    p = sub.add_parser("export", help="write a run's trained agent to one self-contained file")
+    p.add_argument("run_dir")
+    p.add_argument("--out", required=True, help="model file (rlplaybook.load reads it)")
+    p.add_argument("--checkpoint", help="a checkpoint file (default: the latest)")
+
     p = sub.add_parser("solve", help="dynamic programming on an env that exposes P",
                        formatter_class=raw,
                        epilog=_solve_epilog() if wants_help and argv[:1] == ["solve"] else None)
@@ -215,6 +220,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from rlplaybook.experiment.export import export_run
+
+    print(export_run(args.run_dir, args.out, args.checkpoint))
+    return 0
+
+
 def cmd_solve(args: argparse.Namespace) -> int:
     from rlplaybook.experiment.solve import solve
 
@@ -337,7 +349,7 @@ def cmd_curves(args: argparse.Namespace) -> int:
 COMMANDS = {"train": cmd_train, "eval": cmd_eval, "solve": cmd_solve, "bandit": cmd_bandit,
             "plot": cmd_plot, "list": cmd_list, "probe": cmd_probe}
 COMMANDS.update(sweep=cmd_sweep, compare=cmd_compare, report=cmd_report)
-COMMANDS.update(curves=cmd_curves)
+COMMANDS.update(curves=cmd_curves, export=cmd_export)
 
 
 def _print_result(result: dict, as_json: bool) -> None:

@@ -32,10 +32,11 @@ class CurriculumConfig:
     curriculum_mode: Literal["auto", "env", "start", "goal"] = param(
         "auto", "what d changes: env (its set_difficulty), start (start near the goal), goal "
         "(desired goal near the start); auto picks what the env supports")
-    curriculum_start: float = param(0.2, "initial difficulty d_0 (seed: easy, d ~ 0.2)", min=0.0, max=1.0)
+    curriculum_start: float = param(0.2, "initial difficulty d_0 (suggested: easy, d ~ 0.2)",
+                                    min=0.0, max=1.0)
     curriculum_eta: float = param(0.1, "adaptive: step size eta of the difficulty update", min=0.0, max=10.0,
                                   min_exclusive=True)
-    curriculum_target: float = param(0.7, "target success rate p* (seed: 0.6-0.8)", min=0.0, max=1.0)
+    curriculum_target: float = param(0.7, "target success rate p* (suggested: 0.6-0.8)", min=0.0, max=1.0)
     curriculum_window: int = param(20, "episodes per success estimate p_hat (and per log line)", min=1)
     curriculum_buckets: int = param(5, "bandit: number of difficulty buckets", min=2, max=100)
     curriculum_epsilon: float = param(0.1, "bandit: probability of a uniform random bucket", min=0.0, max=1.0)

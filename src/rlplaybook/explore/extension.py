@@ -26,8 +26,8 @@ BONUSES = ("none", "count", "simhash", "pseudocount", "icm", "rnd")
 class BonusConfig:
     bonus: Literal["none", "count", "simhash", "pseudocount", "icm", "rnd"] = param(
         "none", "intrinsic reward added to training rewards (none: off)")
-    bonus_beta: float = param(0.1, "scale beta of r = r_ext + beta r_int (seed: 1e-3 to 1e-1; counts 0.1-1)",
-                              min=0.0)
+    bonus_beta: float = param(0.1, "scale beta of r = r_ext + beta r_int (suggested: 1e-3 to 1e-1; "
+                              "counts 0.1-1)", min=0.0)
     bonus_beta_final: float | None = param(None, "anneal beta to this by the end of the run (None: constant)",
                                            min=0.0)
     bonus_schedule: Literal["linear", "exponential", "cosine"] = param(

@@ -41,7 +41,7 @@ ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 class EnsembleConfig:
     """Fields of the dynamics ensemble, shared by `mpc` and `mbpo`."""
 
-    ensemble_size: int = param(5, "members of the dynamics ensemble (seed: 5-7 heads)", min=1)
+    ensemble_size: int = param(5, "members of the dynamics ensemble (suggested: 5-7 heads)", min=1)
     model_hidden_sizes: tuple[int, ...] = param((200, 200, 200), "hidden widths of each member",
                                                 min=1, max=16384)
     model_activation: str = param("relu", "hidden activation of the model (relu, silu: PETS' swish, "

@@ -35,10 +35,10 @@ from rlplaybook.model_based.mpc import known_reward_for, unit_to_env
 
 @dataclass
 class MBPOConfig(SACConfig, EnsembleConfig):
-    rollout_length: int = param(1, "model rollout length K (seed: 1-5)", min=1)
+    rollout_length: int = param(1, "model rollout length K (suggested: 1-5)", min=1)
     imagined_ratio: float = param(5.0, "imagined transitions per real one in each SAC batch", min=0.0)
     model_refresh_every: int = param(250, "env steps between model refits and imagined-data refreshes "
-                                     "(seed: 250-1000)", min=1)
+                                     "(suggested: 250-1000)", min=1)
     rollout_starts: int = param(2_000, "real start states of the model rollouts per refresh", min=1)
     imagined_retain: int = param(4, "refreshes of imagined data kept", min=1)
     reward: Literal["learned", "env"] = param("learned", "learned reward head, or the env's own "

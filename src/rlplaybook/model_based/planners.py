@@ -41,7 +41,7 @@ class PlannerConfig:
     planner: Literal["cem", "mppi", "random"] = param("cem", "action-sequence optimizer")
     horizon: int = param(15, "planning horizon H (steps)", min=1)
     population: int = param(512, "candidate sequences per iteration N", min=1)
-    elites: int = param(64, "elites M kept by CEM (seed: 10-20% of N)", min=1)
+    elites: int = param(64, "elites M kept by CEM (suggested: 10-20% of N)", min=1)
     iterations: int = param(3, "planner iterations L per real step", min=1)
     init_std: float = param(0.5, "initial std of the search distribution (unit action box)",
                             min=0.0, min_exclusive=True)

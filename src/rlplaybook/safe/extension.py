@@ -26,7 +26,7 @@ class ConstraintConfig:
     cost_limit: float | None = param(None, "limit d on the episode cost return J_C (None: no constraint)",
                                      min=0.0)
     lagrangian: bool = param(True, "learn lambda and penalise r - lambda c (false: only measure costs)")
-    lagrangian_lr: float = param(0.01, "multiplier step size eta_lambda (seed: 1e-3 to 1e-2)", min=0.0,
+    lagrangian_lr: float = param(0.01, "multiplier step size eta_lambda (suggested: 1e-3 to 1e-2)", min=0.0,
                                  min_exclusive=True)
     lagrange_init: float = param(0.0, "initial lambda", min=0.0)
     lagrange_max: float | None = param(None, "cap on lambda (None: no cap)", min=0.0)

@@ -52,9 +52,10 @@ class ShapingConfig:
     shaping: Literal["off", "distance", "value", "function"] = param(
         "off", "potential Phi: off, distance (minus distance to goal), value (the agent's V), "
         "function (shaping_function)")
-    shaping_alpha: float = param(0.5, "starting weight alpha_0 of the shaping term (seed: small)",
+    shaping_alpha: float = param(0.5, "starting weight alpha_0 of the shaping term (suggested: small)",
                                  min=0.0, max=1e6)
-    shaping_alpha_final: float = param(0.0, "weight alpha anneals to (seed: alpha -> 0)", min=0.0, max=1e6)
+    shaping_alpha_final: float = param(0.0, "weight alpha anneals to (suggested: alpha -> 0)",
+                                       min=0.0, max=1e6)
     shaping_schedule: Literal["constant", "linear", "exponential", "cosine"] = param(
         "linear", "how alpha moves from shaping_alpha to shaping_alpha_final")
     shaping_anneal_fraction: float = param(
