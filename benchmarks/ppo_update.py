@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from rlplaybook.algos.ppo import PPO
-from rlplaybook.algos.ppo_fast import FastPPOUpdate, supports_fast_update
+from rlplaybook.algos.ppo_fast import FastPPOUpdate, fast_backend_unsupported
 from rlplaybook.core.agent import Transition
 from rlplaybook.experiment import run
 
@@ -43,7 +43,7 @@ def filled_agents(seed: int) -> tuple[PPO, PPO]:
                                                fast.config.gae_lambda)
     slow.buffer = copy.deepcopy(fast.buffer)
     slow.steps = fast.steps
-    assert supports_fast_update(fast)
+    assert fast_backend_unsupported(fast.config, fast.net, fast.optimizer) is None
     if getattr(fast, "fast_update", None) is None:  # without PPO's hook
         fast.fast_update = FastPPOUpdate(fast)
     slow.fast_update = None  # PPO.learn's autograd path

@@ -3,9 +3,12 @@
 1. Run the policy for n_steps in each of n_envs envs (the Trainer's loop; `OnPolicyAgent`
    stores obs, actions, rewards, V(s) and log pi_old(a|s)).
 2. GAE(gamma, lambda) advantages, normalised per minibatch.
-3. n_epochs passes of shuffled minibatches minimising
+3. n_epochs passes of shuffled minibatches minimising (`ppo_loss`, the one definition)
        -L_clip + c_v (V - V_hat)^2 - c_e H(pi)
 4. theta_old <- theta, repeat.
+
+Step 3's gradient has two backends, chosen once per agent (`ppo_backend`): autograd, and for
+plain MLP policies a hand-derived backward pass (algos/ppo_fast.py) of the same `ppo_loss`.
 
 Extra value heads (default off), each a linear head on the critic trunk with its own GAE:
 - int_value_head (RND for PPO, Burda et al. 2018): V_int learns the intrinsic reward with
@@ -18,11 +21,11 @@ Extra value heads (default off), each a linear head on the critic trunk with its
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import torch
-from torch import nn
+from torch import Tensor, nn
 
 from rlplaybook.algos.on_policy import OnPolicyAgent, OnPolicyConfig
 from rlplaybook.buffers.rollout import _flat
@@ -47,6 +50,9 @@ class PPOConfig(OnPolicyConfig):
     ext_adv_coef: float = param(2.0, "c_ext in A = c_ext A_ext + c_int A_int (Burda et al.: 2)", min=0.0)
     int_adv_coef: float = param(1.0, "c_int in A = c_ext A_ext + c_int A_int (Burda et al.: 1)", min=0.0)
     cost_critic: bool = param(False, "cost value head, A = (A_r - lambda A_c) / (1 + lambda) (cost_limit)")
+    ppo_backend: Literal["auto", "autograd", "fast"] = param(
+        "auto", "gradient of the loss: autograd, or fast (hand-derived, plain MLP policies; "
+        "docs/policy_gradients.md); auto: fast where it supports the config")
 
     def __post_init__(self) -> None:
         if self.batch_size < 2 and self.normalize_advantages:
@@ -74,7 +80,7 @@ class PPO(OnPolicyAgent):
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        from rlplaybook.algos.ppo_fast import FastPPOUpdate, supports_fast_update  # imports this module
+        from rlplaybook.algos.ppo_fast import FastPPOUpdate, use_fast_backend  # imports this module
 
         c = self.config
         # extra reward streams, each with a value head on the critic trunk (module docstring)
@@ -88,9 +94,9 @@ class PPO(OnPolicyAgent):
             self.stream_heads = orthogonal_init(nn.Linear(width, len(self.streams)), VALUE_GAIN)
             self.optimizer.add_param_group({"params": list(self.stream_heads.parameters())})
             self.buffer.add_streams(self.streams)
-        # the same update with hand-derived gradients for plain MLP policies (None: autograd);
-        # it knows one value head only
-        self.fast_update = FastPPOUpdate(self) if supports_fast_update(self) and not self.streams else None
+        # the backend, chosen here once (ppo_backend; ppo_fast.use_fast_backend says when the
+        # hand-derived backward applies): FastPPOUpdate, or None for autograd in learn()
+        self.fast_update = FastPPOUpdate(self) if use_fast_backend(self) else None
 
     # ---- extra value heads (int_value_head, cost_critic) -----------------------------
     def bind_cost_multiplier(self, multiplier: Any) -> None:
@@ -164,59 +170,143 @@ class PPO(OnPolicyAgent):
         c = self.config
         lr = self.scheduled_lr()
         ent_coef = self.scheduled_ent_coef()
-        clip = anneal(c.clip_schedule, c.clip_eps, 0.0, self.progress) or 1e-8
-        losses, log_ratios, grad_norms, stream_losses = [], [], [], []
+        clip = self.scheduled_clip()
+        records, grad_norms, stream_losses = [], [], []
         epochs_run = 0
         for _ in range(c.n_epochs):
-            epoch_start = len(log_ratios)
+            epoch_start = len(records)
             for mb, dist, value in self.minibatch_views(c.batch_size):
-                log_ratio = dist.log_prob(mb.actions) - mb.old_log_probs
-                ratio = log_ratio.exp()
-                adv = mb.advantages
-                if c.normalize_advantages:
-                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                # clipped surrogate objective, seed §PPO
-                policy_loss = -torch.min(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv).mean()
-                if c.clip_value is None:
-                    value_loss = (value - mb.returns).pow(2).mean()
-                else:  # pessimistic max of clipped and unclipped errors
-                    clipped = mb.old_values + (value - mb.old_values).clamp(-c.clip_value, c.clip_value)
-                    value_loss = torch.max((value - mb.returns).pow(2), (clipped - mb.returns).pow(2)).mean()
-                entropy = dist.entropy().mean()
-                loss = policy_loss + c.vf_coef * value_loss - ent_coef * entropy
+                adv = normalized(mb.advantages) if c.normalize_advantages else mb.advantages
+                terms = ppo_loss(dist.log_prob(mb.actions) - mb.old_log_probs, adv, value, mb.old_values,
+                                 mb.returns, dist.entropy(), clip, c.clip_value, c.vf_coef, ent_coef)
+                loss = terms.loss
                 if self.stream_heads is not None:  # each extra head regresses its own returns
                     stream_v = self.stream_heads(self.stream_trunk(mb.obs))
                     per_stream = (stream_v - mb.stream_returns).pow(2).mean(0)
                     loss = loss + c.vf_coef * per_stream.sum()
                     stream_losses.append(per_stream.detach())
                 grad_norms.append(self.gradient_step(loss))
-                # diagnostics are reduced once after the epochs, not per minibatch
-                losses.append(torch.stack([policy_loss, value_loss, entropy]).detach())
-                log_ratios.append(log_ratio.detach())
+                records.append(terms.record())  # diagnostics are reduced once, after the epochs
             epochs_run += 1
-            if c.target_kl is not None and approx_kl(torch.cat(log_ratios[epoch_start:])) > c.target_kl:
+            if c.target_kl is not None and epoch_kl(records[epoch_start:]) > c.target_kl:
                 break
-        policy_loss, value_loss, entropy = torch.stack(losses).mean(0).tolist()
-        log_ratio = torch.cat(log_ratios)
-        metrics = {
-            "ppo/policy_loss": policy_loss,
-            "ppo/value_loss": value_loss,
-            "ppo/entropy": entropy,
-            "ppo/approx_kl": approx_kl(log_ratio),
-            "ppo/kl_mean": float(-log_ratio.mean()),  # k1 estimator of KL(old || new)
-            "ppo/clip_fraction": float(((log_ratio.exp() - 1.0).abs() > clip).float().mean()),
-            "optim/grad_norm": sum(grad_norms) / len(grad_norms),
-        }
-        metrics.update(self.update_context(lr, clip, ent_coef, epochs_run))
+        metrics = {**loss_metrics(records, clip), "optim/grad_norm": sum(grad_norms) / len(grad_norms)}
+        metrics.update(self.update_context(lr, clip, ent_coef, epochs_run, fast=False))
         if stream_losses:
             for name, loss in zip(self.streams, torch.stack(stream_losses).mean(0).tolist()):
                 metrics[f"ppo/{name}_value_loss"] = loss
         return metrics
 
-    def update_context(self, lr: float, clip: float, ent_coef: float, epochs_run: int) -> dict[str, float]:
-        """Rollout statistics and the schedules' current values, logged with every update."""
+    def scheduled_clip(self) -> float:
+        # a floor above 0 at the end of a linear schedule: the clip range never closes fully
+        return anneal(self.config.clip_schedule, self.config.clip_eps, 0.0, self.progress) or 1e-8
+
+    def update_context(self, lr: float, clip: float, ent_coef: float, epochs_run: int,
+                       fast: bool) -> dict[str, float]:
+        """Rollout statistics, the schedules' current values and which backend took the update
+        (ppo/backend_fast: 1 hand-derived, 0 autograd), logged with every update."""
         return {**self.rollout_stats(), "optim/lr_policy": lr, "ppo/clip_range": clip,
-                "ppo/ent_coef": ent_coef, "ppo/epochs": epochs_run}
+                "ppo/ent_coef": ent_coef, "ppo/epochs": epochs_run, "ppo/backend_fast": float(fast)}
+
+
+# ---- the loss, defined once for both backends ---------------------------------------
+class PPOLoss(NamedTuple):
+    """PPO's loss on one minibatch (Schulman et al. 2017, eq. 9), from per-sample terms:
+
+        loss = -mean(surrogate) + vf_coef mean(value_loss) - ent_coef mean(entropy)
+
+    The autograd backend differentiates `loss`; the fast one (ppo_fast.py) reads the fields
+    and the coefficients in its hand-derived backward pass, so neither restates the loss.
+    The fields are what decides each term; the terms are properties, evaluated per step only
+    where a backend needs them (the diagnostics evaluate them once, on `PPOLoss.cat`)."""
+
+    log_ratio: Tensor  # log pi(a|s) - log pi_old(a|s)
+    unclipped: Tensor  # r A
+    clipped: Tensor  # clip(r, 1 - eps, 1 + eps) A
+    value_error: Tensor  # V - R
+    clipped_value_error: Tensor | None  # V_clip - R, V_clip = V_old + clip(V - V_old, -eps_v, eps_v)
+    entropy: Tensor | None  # H(pi(.|s)); None (ent_coef 0 only): the caller computes it later
+    vf_coef: float
+    ent_coef: float
+
+    @property
+    def surrogate(self) -> Tensor:
+        """min(r A, clip(r) A): no gain from moving r out of [1 - eps, 1 + eps]."""
+        return torch.min(self.unclipped, self.clipped)
+
+    @property
+    def value_loss(self) -> Tensor:
+        """(V - R)^2, or with value clipping the larger of it and (V_clip - R)^2 (pessimistic,
+        as OpenAI baselines' ppo2)."""
+        if self.clipped_value_error is None:
+            return self.value_error.pow(2)
+        return torch.max(self.value_error.pow(2), self.clipped_value_error.pow(2))
+
+    @property
+    def loss(self) -> Tensor:
+        loss = -self.surrogate.mean() + self.vf_coef * self.value_loss.mean()
+        return loss if self.entropy is None else loss - self.ent_coef * self.entropy.mean()
+
+    def record(self) -> PPOLoss:
+        """The terms without the graph, kept for the diagnostics."""
+        if not self.log_ratio.requires_grad:
+            return self
+        return PPOLoss(*(t.detach() if isinstance(t, Tensor) else t for t in self))
+
+    @staticmethod
+    def cat(losses: list[PPOLoss]) -> PPOLoss:
+        """Several steps' terms side by side."""
+        return PPOLoss(*(torch.cat([loss[i] for loss in losses]) if isinstance(field, Tensor) else field
+                         for i, field in enumerate(losses[0])))
+
+
+def ppo_loss(log_ratio: Tensor, advantages: Tensor, value: Tensor, old_value: Tensor, returns: Tensor,
+             entropy: Tensor | None, clip: float, clip_value: float | None, vf_coef: float,
+             ent_coef: float) -> PPOLoss:
+    """The clipped surrogate, the value loss (clipped around V_old when `clip_value` is set)
+    and the entropy bonus; `advantages` come normalised where configured."""
+    if entropy is None and ent_coef:
+        raise ValueError("the entropy bonus (ent_coef > 0) needs the entropy")
+    ratio = log_ratio.exp()
+    clipped_value_error = None
+    if clip_value is not None:
+        clipped_value_error = old_value + (value - old_value).clamp(-clip_value, clip_value) - returns
+    return PPOLoss(log_ratio, ratio * advantages, ratio.clamp(1.0 - clip, 1.0 + clip) * advantages,
+                   value - returns, clipped_value_error, entropy, vf_coef, ent_coef)
+
+
+def normalized(advantages: Tensor) -> Tensor:
+    """Per-minibatch advantage normalisation (parameter-free: no gradient flows through it)."""
+    return (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+
+def loss_metrics(records: list[PPOLoss], clip: float, entropy: Tensor | None = None) -> dict[str, float]:
+    """Each loss term as the mean over steps of the step's mean (uneven last minibatches
+    included), and the KL and clipping diagnostics over every sample of every step.
+    `entropy`: all the steps' H side by side, where the steps left it out."""
+    sizes = [len(r.log_ratio) for r in records]
+    terms = PPOLoss.cat(records)
+    if entropy is not None:
+        terms = terms._replace(entropy=entropy)
+    return {
+        "ppo/policy_loss": -mean_of_means(terms.surrogate, sizes),
+        "ppo/value_loss": mean_of_means(terms.value_loss, sizes),
+        "ppo/entropy": mean_of_means(terms.entropy, sizes),
+        "ppo/approx_kl": approx_kl(terms.log_ratio),
+        "ppo/kl_mean": float(-terms.log_ratio.mean()),  # k1 estimator of KL(old || new)
+        "ppo/clip_fraction": float(((terms.log_ratio.exp() - 1.0).abs() > clip).float().mean()),
+    }
+
+
+def mean_of_means(values: Tensor, sizes: list[int]) -> float:
+    if len(set(sizes)) == 1:  # equal sizes: the mean of means is the mean
+        return float(values.mean())
+    return float(torch.stack([chunk.mean() for chunk in values.split(sizes)]).mean())
+
+
+def epoch_kl(records: list[PPOLoss]) -> float:
+    """approx KL over one epoch's steps (target_kl's early stop)."""
+    return approx_kl(torch.cat([r.log_ratio for r in records]))
 
 
 def approx_kl(log_ratio: torch.Tensor) -> float:

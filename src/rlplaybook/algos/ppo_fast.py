@@ -1,64 +1,104 @@
-"""PPO's gradient step derived by hand, for the common small feed-forward ActorCritic.
+"""PPO's fast backend: the backward pass of `ppo.ppo_loss` derived by hand, for the common
+small feed-forward ActorCritic.
 
 PPO on small MLPs spends nearly all its time in gradient steps, and there autograd's per-node
 bookkeeping and the optimizer's per-parameter ops cost about as much as the arithmetic. This
-module computes the same loss as `PPO.learn`,
+backend runs the network forward itself, builds the action distribution with the head's own
+class and evaluates the loss with `ppo.ppo_loss`, the definition the autograd backend
+differentiates. Only the backward pass is its own: d loss / d (log pi, H, V) read off the
+loss's per-sample terms, then through the heads and trunks in closed form, written straight
+into one flat buffer (nets/flat.FlatParameters, laid out so that the actor's and the
+critic's weights of each trunk layer are adjacent and run as one batched matmul), clipped by
+global norm, and one fused Adam step on the flat tensors (nets/flat.FlatAdam). The flat Adam
+moments *are* the agent's torch.optim.Adam state (its per-parameter tensors become views of
+them), so `agent.optimizer.state_dict()` stays the checkpoint format and either backend can
+take the next step.
 
-    loss = -mean(min(r A, clip(r, 1 - eps, 1 + eps) A)) + c_v mean((V - R)^2) - c_e mean(H),
+Results equal the autograd backend's up to float rounding: the same formulas, evaluated in
+another order (actor and critic in one batched matmul, and a minibatch holding the whole
+rollout taken in stored order, since a mean does not depend on it).
 
-and its gradient in closed form, writes the gradient straight into one flat buffer
-(off_policy.FlatParameters, laid out so that the actor's and the critic's weights of each trunk
-layer are adjacent and run as one batched matmul), clips it by global norm and takes one fused
-Adam step on the flat tensors (off_policy.FlatAdam). The flat Adam moments *are* the agent's
-torch.optim.Adam state (its per-parameter tensors become views of them), so
-`agent.optimizer.state_dict()` stays the checkpoint format and either path can take the next step.
-
-Results equal the autograd path's up to float rounding: the same formulas, evaluated in another
-order (the means' 1/B folded into the advantages, actor and critic in one batched matmul, and a
-minibatch holding the whole rollout taken in stored order, since a mean does not depend on it).
-
-Covered (`supports_fast_update`): feed-forward ActorCritic on flat float Box observations,
-MLP trunks of Linear + tanh or relu (separate or shared), a Categorical head or an
-unsquashed Gaussian one (state-independent log-std), float32 on the CPU, clip_value None,
-torch.optim.Adam without weight decay. Everything else, and a rollout in which some action
-was masked (`FastPPOUpdate.applies`), goes through autograd in `PPO.learn`.
+What it covers is said in one place, `fast_backend_unsupported`; `use_fast_backend` makes
+the choice (`ppo_backend`). tests/algos/test_ppo_backends.py runs every PPOConfig field at
+a non-default value on both backends, or checks that the field is in FAST_UNSUPPORTED.
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
 
-from rlplaybook.algos.ppo import approx_kl
+from rlplaybook.algos.ppo import PPOLoss, epoch_kl, loss_metrics, normalized, ppo_loss
 from rlplaybook.buffers.rollout import RolloutBatch
-from rlplaybook.core.schedules import anneal
-from rlplaybook.nets.distributions import LOG_SQRT_2PI
-from rlplaybook.nets.fast_act import supports_fast_act
+from rlplaybook.core.errors import ConfigError
+from rlplaybook.nets.distributions import Categorical, DiagGaussian
+from rlplaybook.nets.fast_act import plain_mlp_unsupported
 from rlplaybook.nets.flat import FlatAdam, FlatParameters
 from rlplaybook.nets.heads import CategoricalHead
+
+Distribution = Categorical | DiagGaussian
 
 # the activations' own backward kernels: one op each, from the activation's output y
 TANH_BACKWARD = torch.ops.aten.tanh_backward.default  # dx = dy * (1 - y^2)
 RELU_BACKWARD = torch.ops.aten.threshold_backward.default  # dx = dy * [y > 0]
+BACKWARD_ACTIVATIONS = ("tanh", "relu")  # the two above
+
+# PPOConfig fields this backend does not implement: any value but the field's default leaves
+# the update to autograd (ppo_backend=auto) or is refused (fast). Every other field must give
+# the autograd backend's update: tests/algos/test_ppo_backends.py runs each field at a
+# non-default value on both, so a new field is either implemented here or listed here.
+FAST_UNSUPPORTED = frozenset({
+    "recurrent",  # a GRU replayed over whole env sequences
+    "squash",  # a tanh-squashed Gaussian (log-prob through atanh)
+    "int_value_head", "gamma_int", "ext_adv_coef", "int_adv_coef",  # the intrinsic value head
+    "cost_critic",  # the cost value head
+})
 
 
-def supports_fast_update(agent) -> bool:
-    """Whether `FastPPOUpdate` computes what `PPO.learn`'s autograd path does."""
-    opt, c = agent.optimizer, agent.config
-    groups = opt.param_groups
-    plain_adam = (
-        type(opt) is torch.optim.Adam
-        and len(groups) == 1
-        and [id(p) for p in groups[0]["params"]] == [id(p) for p in agent.net.parameters()]
-        and groups[0]["weight_decay"] == 0
-        and not (groups[0]["amsgrad"] or groups[0]["maximize"] or groups[0]["differentiable"])
-    )
-    float32 = all(p.dtype == torch.float32 for p in agent.net.parameters())  # FlatParameters' dtype
-    # supports_fast_act: feed-forward, flat Box obs, tanh/relu MLPs without LayerNorm,
-    # Categorical or unsquashed Gaussian head, on the CPU (the acting mirror's networks)
-    return supports_fast_act(agent.net) and float32 and plain_adam and c.clip_value is None
+def fast_backend_unsupported(config, policy, optimizer=None) -> str | None:
+    """Why the fast backend cannot compute `PPO.learn`'s update for this config, policy
+    (ActorCritic) and optimizer; None: it can. The one list of its limits."""
+    fields = {f.name: f for f in dataclasses.fields(config)}
+    for name in sorted(FAST_UNSUPPORTED):
+        value, field = getattr(config, name), fields[name]
+        default = field.default if field.default_factory is dataclasses.MISSING else field.default_factory()
+        if value != default:
+            shown = str(value).lower() if isinstance(value, bool) else value
+            return f"{name}={shown} (autograd only)"
+    reason = plain_mlp_unsupported(policy, BACKWARD_ACTIVATIONS)  # what the closed form covers
+    if reason is not None:
+        return reason
+    if any(p.dtype != torch.float32 for p in policy.parameters()):  # FlatParameters' dtype
+        return "parameters are not float32"
+    if optimizer is not None:
+        groups = optimizer.param_groups
+        plain_adam = (
+            type(optimizer) is torch.optim.Adam
+            and len(groups) == 1
+            and [id(p) for p in groups[0]["params"]] == [id(p) for p in policy.parameters()]
+            and groups[0]["weight_decay"] == 0
+            and not (groups[0]["amsgrad"] or groups[0]["maximize"] or groups[0]["differentiable"])
+        )
+        if not plain_adam:
+            return "the optimizer is not one plain torch.optim.Adam over the policy's parameters"
+    return None
+
+
+def use_fast_backend(agent) -> bool:
+    """The backend choice, made only here: ppo_backend=autograd never takes the fast backend,
+    fast always does (a ConfigError naming the reason where it cannot), auto does wherever
+    `fast_backend_unsupported` finds no reason."""
+    c = agent.config
+    if c.ppo_backend == "autograd":
+        return False
+    reason = fast_backend_unsupported(c, agent.net, agent.optimizer)
+    if reason is not None and c.ppo_backend == "fast":
+        raise ConfigError(f"ppo_backend=fast cannot compute this update: {reason} "
+                          "(allowed: ppo_backend=auto, autograd)")
+    return reason is None
 
 
 class Linear(NamedTuple):
@@ -74,9 +114,9 @@ class Linear(NamedTuple):
     activation: str | None
 
 
-def trunk_forward(layers: list[Linear], x: Tensor, lanes: int) -> list[Tensor]:
-    """[x, y_1, ..., y_L], each [lanes, B, width]: the outputs the backward pass needs."""
-    h = x.expand(lanes, *x.shape)  # every lane reads the observations
+def trunk_forward(layers: list[Linear], h: Tensor) -> list[Tensor]:
+    """[x, y_1, ..., y_L], each [lanes, B, width], from the observations x expanded to every
+    lane: the outputs the backward pass needs."""
     outs = [h]
     for layer in layers:
         h = torch.baddbmm(layer.bias, h, layer.weight_t)
@@ -120,30 +160,39 @@ def head_backward(head: Linear, x: Tensor, grad: Tensor, d_x: Tensor, accumulate
 
 
 class Batch(NamedTuple):
-    """A minibatch laid out for the hand-derived step: per-sample columns [B, 1], advantages
-    normalised (when configured), and the 1/B of the loss's means folded in where it is used."""
+    """A minibatch for the hand-derived step: per-sample columns [B, 1] (they broadcast against
+    a Categorical's [B, n] and a Gaussian's [B, d] without a reshape per step), advantages
+    normalised (when configured), a Categorical's one-hot actions and, only if some action of
+    the rollout was masked, its masks (an all-true mask changes nothing)."""
 
-    obs: Tensor
-    actions: Tensor  # Categorical: [B, 1] int64; Gaussian: [B, d]
-    onehot: Tensor | None  # Categorical: onehot(a) [B, n]
+    obs: Tensor  # [lanes, B, obs_dim]: the same observations for every trunk
+    actions: Tensor  # Categorical: [B] int64; Gaussian: [B, d]
     old_log_probs: Tensor
+    old_values: Tensor
     advantages: Tensor
-    advantages_over_b: Tensor  # A / B
     returns: Tensor
+    masks: Tensor | None
+    action_index: Tensor | None  # Categorical: a as [B, 1], for gather
+    onehot: Tensor | None  # Categorical: onehot(a) [B, n]
 
 
-class StepRecord(NamedTuple):
-    """What one gradient step leaves for the diagnostics (reduced once, after the epochs)."""
-
-    log_ratio: Tensor  # log pi(a|s) - log pi_old(a|s), [B, 1]
-    advantages: Tensor
-    value_error: Tensor  # V - R
-    entropy: Tensor  # Categorical: log pi(.|s) [B, n]; Gaussian: H (0-d, the same for all s)
-    grad_norm: float  # before clipping
+def value_loss_gradient(terms: PPOLoss, value: Tensor, old_value: Tensor, clip_value: float | None,
+                        scale: float) -> Tensor:
+    """scale * d value_loss / d V, per sample."""
+    if clip_value is None:
+        return terms.value_error * (2.0 * scale)
+    # the larger of the two errors is differentiated, half each on a tie (autograd's rule for
+    # max; a tie is the common case inside the clip range, where the two are the same
+    # function); the clipped error is flat in V outside the range
+    d_unclipped = terms.value_error * (2.0 * scale)
+    d_clipped = terms.clipped_value_error * (2.0 * scale) * ((value - old_value).abs() <= clip_value)
+    unclipped_sq, clipped_sq = terms.value_error.pow(2), terms.clipped_value_error.pow(2)
+    return torch.where(unclipped_sq > clipped_sq, d_unclipped,
+                       torch.where(unclipped_sq < clipped_sq, d_clipped, (d_unclipped + d_clipped) / 2))
 
 
 class FastPPOUpdate:
-    """`PPO.learn` without autograd, for an agent with `supports_fast_update(agent)`.
+    """`PPO.learn` with the hand-derived backward pass, for an agent `use_fast_backend` chose.
 
     Re-points the agent's parameters into one flat tensor (FlatParameters): build it before
     anything keeps references to parameter storage that it expects to stay put.
@@ -217,113 +266,109 @@ class FastPPOUpdate:
             s["exp_avg"], s["exp_avg_sq"] = exp_avg, exp_avg_sq
 
     def applies(self) -> bool:
-        """Whether this rollout can take the hand-derived step: no action was masked (this
-        Categorical has no masks), and the parameters still live in the flat tensor
-        (re-flattened here if their storage was replaced on the CPU)."""
-        masks = self.agent.buffer.action_masks
-        if masks is not None and not masks.all():
-            return False
+        """Whether this update takes the hand-derived step: the parameters still live in the
+        flat tensor, or their storage was replaced and the backend still applies to the agent
+        (then they are re-flattened)."""
         if all(p.data_ptr() == v.data_ptr() for p, v in zip(self.flat.params, self.views)):
             return True
-        if not supports_fast_update(self.agent):
+        if not use_fast_backend(self.agent):  # e.g. .double() or moved off the CPU
             return False
         self._build()
         return True
 
     # ---- one minibatch ------------------------------------------------------------------
-    def prepare(self, mb: RolloutBatch) -> Batch:
-        adv = mb.advantages
-        if self.agent.config.normalize_advantages:  # parameter-free: no gradient flows through it
-            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        adv = adv[:, None]
+    def prepare(self, mb: RolloutBatch, masked: bool) -> Batch:
+        adv = normalized(mb.advantages) if self.agent.config.normalize_advantages else mb.advantages
+        index = onehot = None
         if self.categorical:
-            actions = mb.actions[:, None]
-            onehot = torch.zeros(len(actions), self.policy_head.weight.shape[0]).scatter_(1, actions, 1.0)
-        else:
-            actions, onehot = mb.actions, None
-        return Batch(mb.obs, actions, onehot, mb.old_log_probs[:, None], adv, adv / len(adv),
-                     mb.returns[:, None])
+            index = mb.actions[:, None]
+            onehot = torch.zeros(len(mb.actions), self.policy_head.weight.shape[0]).scatter_(1, index, 1.0)
+        return Batch(mb.obs.expand(self.lanes, *mb.obs.shape), mb.actions, mb.old_log_probs[:, None],
+                     mb.old_values[:, None], adv[:, None], mb.returns[:, None],
+                     mb.masks if masked else None, index, onehot)
 
-    def gradient(self, mb: Batch, clip: float, ent_coef: float) -> StepRecord:
-        """The PPO loss's gradient on `mb`, written into `self.flat.grad` (every element)."""
-        trunk = trunk_forward(self.trunk, mb.obs, self.lanes)
+    def gradient(self, mb: Batch, clip: float, ent_coef: float) -> tuple[PPOLoss, float, Distribution]:
+        """PPO's loss on `mb` (ppo.ppo_loss) and its gradient, written into `self.flat.grad`
+        (every element); returns the loss's record, the gradient's norm and pi(.|s)."""
+        c = self.agent.config
+        trunk = trunk_forward(self.trunk, mb.obs)
         actor_features, critic_features = trunk[-1][0], trunk[-1][-1]
         out = torch.addmm(self.policy_head.bias, actor_features, self.policy_head.weight_t)
         value = torch.addmm(self.value_head.bias, critic_features, self.value_head.weight_t)
-
-        if self.categorical:
-            log_probs = torch.log_softmax(out, 1)
-            log_prob = log_probs.gather(1, mb.actions)
-        else:  # log N(a; mu, std) = sum(-z^2 / 2 - log std - log sqrt(2 pi)), z = (a - mu) / std
-            std = self.log_std.exp()
-            z = (mb.actions - out) / std
-            log_prob = (-0.5 * z * z - self.log_std - LOG_SQRT_2PI).sum(1, keepdim=True)
-        log_ratio = log_prob - mb.old_log_probs
-        ratio = log_ratio.exp()
-        # d loss / d log pi(a_i|s_i) = -w_i, from -mean(min(r A, clip(r) A)) and dr / d log pi = r:
-        # w = r A / B where r A is the minimum (autograd splits a tie between the two terms and
-        # clip passes its half inside the range), else 0 (the clipped term is flat there)
-        w = ratio * mb.advantages_over_b
-        w.masked_fill_(w > ratio.clamp(1.0 - clip, 1.0 + clip) * mb.advantages_over_b, 0.0)
-
-        n = len(w)
-        if self.categorical:
-            probs = log_probs.exp()
-            # d log pi(a|s) / d logits = onehot(a) - softmax(logits), so d loss / d logits = w (p - onehot)
-            d_out = (probs - mb.onehot).mul_(w)
-            if ent_coef:  # H = -sum p log p, dH / d logits = -p (log p + H)
-                p_log_p = probs * log_probs
-                entropy = -p_log_p.sum(1, keepdim=True)
-                d_out.add_(torch.addcmul(p_log_p, probs, entropy), alpha=ent_coef / n)
-            entropy_record = log_probs
+        # the head's own distribution class: log pi and H are the autograd backend's
+        dist = Categorical(out, mb.masks) if self.categorical else DiagGaussian(out, self.log_std)
+        if self.categorical:  # Categorical.log_prob, taken as a [B, 1] column
+            log_prob = dist.logits.gather(1, mb.action_index)
         else:
-            # d log N / d mu = z / std, d log N / d log std = z^2 - 1, each times -w;
-            # H = sum(1/2 + log sqrt(2 pi) + log std), dH / d log std = 1
-            d_out = (z / std).mul_(w).neg_()
-            torch.sum(torch.addcmul(w, w, z * z, value=-1.0), 0, out=self.grad_log_std)
-            self.grad_log_std.sub_(ent_coef)
-            entropy_record = (0.5 + LOG_SQRT_2PI + self.log_std).sum()
+            log_prob = dist.log_prob(mb.actions)[:, None]
+        # without the entropy bonus a Categorical's H is only a diagnostic: `_epochs` computes
+        # it for all steps at once (a quarter of the small ops of a step otherwise)
+        entropy = None if self.categorical and not ent_coef else dist.entropy()
+        terms = ppo_loss(log_prob - mb.old_log_probs, mb.advantages, value,
+                         mb.old_values, mb.returns, entropy, clip, c.clip_value, c.vf_coef, ent_coef)
 
-        value_error = value - mb.returns
-        d_value = value_error * (2.0 * self.agent.config.vf_coef / n)  # d/dV of c_v mean((V - R)^2)
+        # backward: d loss / d log pi(a_i|s_i), d H_i and d V_i from the loss's terms
+        n = value.shape[0]
+        # d surrogate / d log pi = r A on the branch min() took: the clipped one is flat in r
+        # outside [1 - eps, 1 + eps] and the same function inside it (a tie, where autograd's
+        # two halves add up to r A); loss = -mean(surrogate) + ...
+        d_log_prob = (terms.unclipped * (-1.0 / n)).masked_fill_(terms.unclipped > terms.clipped, 0.0)
+        d_entropy = -terms.ent_coef / n  # the same for every sample
+        d_value = value_loss_gradient(terms, value, mb.old_values, c.clip_value, terms.vf_coef / n)
+        if self.categorical:
+            log_probs = dist.logits  # normalised, masked actions at log 0 = MASKED_LOGIT
+            probs = log_probs.exp()
+            # d log pi(a|s) / d logits = onehot(a) - pi(.|s)
+            d_out = (mb.onehot - probs).mul_(d_log_prob)
+            if d_entropy:  # dH / d logits = -p (log p + H); 0 at masked actions (p = 0)
+                d_out.sub_(torch.addcmul(probs * log_probs, probs, terms.entropy[:, None]), alpha=d_entropy)
+        else:
+            # log N(a; mu, std) = sum(-z^2 / 2 - log std - log sqrt(2 pi)), z = (a - mu) / std:
+            # d / d mu = z / std, d / d log std = z^2 - 1; H = sum(log std) + const, dH / d log std = 1
+            z = (mb.actions - dist.mean) / dist.std
+            d_out = (z / dist.std).mul_(d_log_prob)
+            torch.sum((z * z - 1.0).mul_(d_log_prob), 0, out=self.grad_log_std)
+            self.grad_log_std.add_(d_entropy * n)
+
         d_features = torch.empty_like(trunk[-1])
         head_backward(self.policy_head, actor_features, d_out, d_features[0], accumulate=False)
-        head_backward(self.value_head, critic_features, d_value, d_features[-1], accumulate=self.shared)
+        head_backward(self.value_head, critic_features, d_value, d_features[-1],
+                      accumulate=self.shared)
         trunk_backward(self.trunk, trunk, d_features)
-        grad_norm = float(torch.linalg.vector_norm(self.flat.grad))
-        return StepRecord(log_ratio, mb.advantages, value_error, entropy_record, grad_norm)
+        return terms.record(), float(torch.linalg.vector_norm(self.flat.grad)), dist
 
-    def gradient_step(self, mb: Batch, clip: float, ent_coef: float) -> StepRecord:
-        record = self.gradient(mb, clip, ent_coef)
+    def gradient_step(self, mb: Batch, clip: float,
+                      ent_coef: float) -> tuple[PPOLoss, float, Distribution]:
+        record, grad_norm, dist = self.gradient(mb, clip, ent_coef)
         # torch.nn.utils.clip_grad_norm_: scale by max_norm / (norm + 1e-6) where that is < 1
         max_norm = self.agent.config.max_grad_norm
-        if max_norm > 0 and max_norm / (record.grad_norm + 1e-6) < 1.0:
-            self.flat.grad.mul_(max_norm / (record.grad_norm + 1e-6))
-        if self.agent.finite_step(record.grad_norm):  # NaN/inf: skipped and counted
+        if max_norm > 0 and max_norm / (grad_norm + 1e-6) < 1.0:
+            self.flat.grad.mul_(max_norm / (grad_norm + 1e-6))
+        if self.agent.finite_step(grad_norm):  # NaN/inf: skipped and counted
             self.adam.step()
-        return record
+        return record, grad_norm, dist
 
     # ---- PPO.learn ----------------------------------------------------------------------
-    def minibatches(self) -> Iterator[Batch]:
+    def minibatches(self, masked: bool) -> Iterator[Batch]:
         """One epoch of `RolloutBuffer.minibatches(batch_size, agent.rng)`, prepared."""
         buf, rng, batch_size = self.agent.buffer, self.agent.rng, self.agent.config.batch_size
         n = buf.n_steps * buf.n_envs
         if batch_size < n:
             for mb in buf.minibatches(batch_size, rng):
-                yield self.prepare(mb)
+                yield self.prepare(mb, masked)
             return
         rng.permutation(n)  # the draw minibatches() makes, so the RNG stream stays the same
         if self._whole is None:  # prepared once per learn(): its order does not change a mean
-            obs, actions, log_probs, advantages, returns = (
-                torch.from_numpy(v.reshape(n, *v.shape[2:]))
-                for v in (buf.obs, buf.actions, buf.log_probs, buf.advantages, buf.returns))
-            self._whole = self.prepare(RolloutBatch(obs, actions, log_probs, None, advantages, returns, None))
+            columns = (buf.obs, buf.actions, buf.log_probs, buf.values, buf.advantages, buf.returns,
+                       buf.action_masks if masked else None)
+            self._whole = self.prepare(RolloutBatch(*(
+                None if v is None else torch.from_numpy(v.reshape(n, *v.shape[2:])) for v in columns)),
+                masked)
         yield self._whole
 
     def learn(self) -> dict[str, float]:
         """`PPO.learn`, step for step: same minibatches, schedules, early stop and metrics."""
         agent = self.agent
-        c = agent.config
         if not agent.buffer.ready:
             raise RuntimeError("call compute_returns_and_advantages() before learning")
         self.share_optimizer_state()
@@ -331,57 +376,41 @@ class FastPPOUpdate:
         lr = agent.scheduled_lr()
         self.adam.lr = lr
         ent_coef = agent.scheduled_ent_coef()
-        clip = anneal(c.clip_schedule, c.clip_eps, 0.0, agent.progress) or 1e-8
+        clip = agent.scheduled_clip()
+        masks = agent.buffer.action_masks
+        masked = masks is not None and not masks.all()
         with torch.inference_mode():  # skips autograd's bookkeeping even for ops on no-grad tensors
-            records, epochs_run = self._epochs(clip, ent_coef)
-            metrics = self._metrics(records, clip)
+            records, grad_norms, entropy, epochs_run = self._epochs(clip, ent_coef, masked)
+            metrics = loss_metrics(records, clip, entropy)
+        metrics["optim/grad_norm"] = sum(grad_norms) / len(grad_norms)
         for p in self.flat.params:  # torch Adam keeps one step count per parameter
             agent.optimizer.state[p]["step"].copy_(self.adam.step_count)
-        metrics.update(agent.update_context(lr, clip, ent_coef, epochs_run))
+        metrics.update(agent.update_context(lr, clip, ent_coef, epochs_run, fast=True))
         return metrics
 
-    def _epochs(self, clip: float, ent_coef: float) -> tuple[list[StepRecord], int]:
+    def _epochs(self, clip: float, ent_coef: float,
+                masked: bool) -> tuple[list[PPOLoss], list[float], Tensor | None, int]:
+        """PPO.learn's epochs: the steps' losses and gradient norms, the Categorical's entropy
+        of every step where the steps left it out (else None), and the epochs run."""
         c = self.agent.config
         self._whole = None
-        records: list[StepRecord] = []
+        records: list[PPOLoss] = []
+        grad_norms: list[float] = []
+        dists: list[Distribution] = []
         epochs_run = 0
         for _ in range(c.n_epochs):
             epoch_start = len(records)
-            for mb in self.minibatches():
-                records.append(self.gradient_step(mb, clip, ent_coef))
+            for mb in self.minibatches(masked):
+                record, grad_norm, dist = self.gradient_step(mb, clip, ent_coef)
+                records.append(record)
+                grad_norms.append(grad_norm)
+                dists.append(dist)
             epochs_run += 1
-            if c.target_kl is not None and approx_kl(
-                    torch.cat([r.log_ratio for r in records[epoch_start:]])) > c.target_kl:
+            if c.target_kl is not None and epoch_kl(records[epoch_start:]) > c.target_kl:
                 break
         self._whole = None
-        return records, epochs_run
-
-    def _metrics(self, records: list[StepRecord], clip: float) -> dict[str, float]:
-        """PPO.learn's loss and KL diagnostics, from all the steps' records at once."""
-        sizes = [len(r.log_ratio) for r in records]
-        log_ratio = torch.cat([r.log_ratio for r in records])
-        adv = torch.cat([r.advantages for r in records])
-        ratio = log_ratio.exp()
-        surrogate = torch.minimum(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv)
-        if self.categorical:
-            log_probs = torch.cat([r.entropy for r in records])
-            entropy = mean_of_means(-(log_probs.exp() * log_probs).sum(1), sizes)
-        else:  # one value per minibatch
-            entropy = float(torch.stack([r.entropy for r in records]).mean())
-        return {
-            "ppo/policy_loss": -mean_of_means(surrogate, sizes),
-            "ppo/value_loss": mean_of_means(torch.cat([r.value_error for r in records]) ** 2, sizes),
-            "ppo/entropy": entropy,
-            "ppo/approx_kl": approx_kl(log_ratio),
-            "ppo/kl_mean": float(-log_ratio.mean()),  # k1 estimator of KL(old || new)
-            "ppo/clip_fraction": float(((ratio - 1.0).abs() > clip).float().mean()),
-            "optim/grad_norm": sum(r.grad_norm for r in records) / len(records),
-        }
-
-
-def mean_of_means(values: Tensor, sizes: list[int]) -> float:
-    """The mean over minibatches of each one's mean (how PPO.learn averages its losses), from
-    the minibatches' values concatenated."""
-    if len(set(sizes)) == 1:  # equal sizes: the mean of means is the mean
-        return float(values.mean())
-    return float(torch.stack([chunk.mean() for chunk in values.split(sizes)]).mean())
+        entropy = None
+        if records[0].entropy is None:  # the Categorical's H, left out of the steps (gradient)
+            masks = None if dists[0].mask is None else torch.cat([d.mask for d in dists])
+            entropy = Categorical(torch.cat([d.logits for d in dists]), masks).entropy()
+        return records, grad_norms, entropy, epochs_run

@@ -64,13 +64,20 @@ def make_env(
     env_imports: Sequence[str] = (),
     env_wrappers: Sequence[Any] = (),
     drop_obs_keys: Sequence[str] = (),
+    atari_wrappers: str = "auto",
+    training: bool = False,
     **make_kwargs,
 ) -> gym.Env:
-    """gym.make, then `drop_obs_keys`, then `env_wrappers` in order, then a Tuple observation
-    as a Dict (`sources.TupleAsDict`), then `frame_stack`."""
-    from rlplaybook.envs import sources
+    """gym.make, then (ALE ids, `atari_wrappers=auto`) the Atari stack of `envs/atari.py`
+    with its learning-only parts when `training`, then `drop_obs_keys`, then `env_wrappers`
+    in order, then a Tuple observation as a Dict (`sources.TupleAsDict`), then `frame_stack`."""
+    from rlplaybook.envs import atari, sources
 
     gym_id = check_env_id(env_id, env_imports)
+    atari_stack = atari.wants_stack(gym_id, atari_wrappers)
+    if atari_stack:  # the stack skips frames itself and caps episodes in agent steps
+        env_kwargs = atari.make_kwargs(env_id, env_kwargs, frame_stack)
+        make_kwargs.pop("max_episode_steps", None)
     try:
         env = gym.make(gym_id, **(env_kwargs or {}), **make_kwargs)
     except (TypeError, ValueError) as exc:  # a bad keyword or value reaches the env's __init__
@@ -78,6 +85,8 @@ def make_env(
     except (gym.error.DependencyNotInstalled, ImportError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise EnvError(f"env {env_id!r} cannot be made here: {first}") from None
+    if atari_stack:
+        env = atari.wrap(env, training)
     if drop_obs_keys:
         env = sources.drop_obs_keys(env, drop_obs_keys, env_id)
     if env_wrappers:
@@ -106,8 +115,12 @@ def make_vec_env(
     env_imports: Sequence[str] = (),
     env_wrappers: Sequence[Any] = (),
     drop_obs_keys: Sequence[str] = (),
+    atari_wrappers: str = "auto",
+    training: bool = True,
 ) -> gym.vector.VectorEnv:
     """n_envs copies of env_id in one Sync- or AsyncVectorEnv with SAME_STEP autoreset.
+    `training=False` (evaluation) leaves out the Atari stack's learning-only wrappers
+    (life loss as episode end, reward clipping).
 
     `default_time_limit` truncates episodes of envs that register no limit of their own
     (CliffWalking has none, so a greedy policy that walks in circles would never end).
@@ -122,7 +135,8 @@ def make_vec_env(
     if default_time_limit is not None and gym.spec(gym_id).max_episode_steps is None:
         limit["max_episode_steps"] = default_time_limit
     options = {"env_imports": tuple(env_imports), "env_wrappers": tuple(env_wrappers),
-               "drop_obs_keys": tuple(drop_obs_keys)}
+               "drop_obs_keys": tuple(drop_obs_keys), "atari_wrappers": atari_wrappers,
+               "training": training}
     # a Python object's registration travels with the env factories, so a spawned async
     # worker (a fresh interpreter) can build it too; everything else it re-imports by name
     carried = gym.spec(gym_id) if gym_id.startswith(USER_NAMESPACE + "/") else None

@@ -136,11 +136,17 @@ def package_for_id(env_id: str) -> str | None:
 
 def required_imports(env: str, imports: Sequence[str]) -> tuple[str, ...]:
     """`imports`, plus the well-known package an unregistered `env` id comes from (so
-    config.yaml records it and every later process imports it too)."""
+    config.yaml records it and every later process imports it too). An id that package
+    registered already in this process (it was imported before) is recorded the same way:
+    config.yaml does not depend on what happened to be imported first."""
     imports = tuple(imports)
-    if not isinstance(env, str) or ":" in env or env in gym.registry:
+    if not isinstance(env, str) or ":" in env:
         return imports
     module = package_for_id(env)
+    if env in gym.registry:
+        if module is not None and module not in imports and _registered_by(env, module):
+            return (*imports, module)
+        return imports
     if module is None or module in imports:
         return imports
     import_modules(imports)
@@ -150,6 +156,13 @@ def required_imports(env: str, imports: Sequence[str]) -> tuple[str, ...]:
         raise EnvError(f"env {env!r} comes from module {module!r}, which is not installed; "
                        f"{install_hint(module)}")
     return (*imports, module)
+
+
+def _registered_by(env_id: str, module: str) -> bool:
+    """Whether registered `env_id`'s entry point lives in package `module`."""
+    entry = gym.spec(env_id).entry_point
+    where = entry if isinstance(entry, str) else getattr(entry, "__module__", "") or ""
+    return where.split(":")[0].split(".")[0] == module
 
 
 def _attr_path(module: Any, qualname: str) -> Any:
@@ -473,7 +486,8 @@ def env_options(cfg: Any) -> dict[str, Any]:
             "frame_stack": int(getattr(cfg, "frame_stack", 1)),
             "env_imports": tuple(getattr(cfg, "env_imports", ())),
             "env_wrappers": tuple(getattr(cfg, "env_wrappers", ())),
-            "drop_obs_keys": tuple(getattr(cfg, "drop_obs_keys", ()))}
+            "drop_obs_keys": tuple(getattr(cfg, "drop_obs_keys", ())),
+            "atari_wrappers": str(getattr(cfg, "atari_wrappers", "auto"))}
 
 
 # ---- observation spaces at the boundary --------------------------------------------------

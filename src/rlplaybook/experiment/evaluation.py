@@ -61,6 +61,7 @@ def evaluate(
     env_imports: Sequence[str] = (),
     env_wrappers: Sequence[Any] = (),
     drop_obs_keys: Sequence[str] = (),
+    atari_wrappers: str = "auto",
 ) -> dict[str, float]:
     """Greedy episodes; metrics under `prefix/` (held-out evaluations use their own).
     `env_imports`, `env_wrappers`, `drop_obs_keys`: the run's trainer fields of those names
@@ -69,7 +70,8 @@ def evaluate(
     quota = np.array([episodes // k + (i < episodes % k) for i in range(k)])
     envs = make_vec_env(env_id, k, env_kwargs, default_time_limit=EVAL_TIME_LIMIT,
                         frame_stack=frame_stack, wrap=wrap, env_imports=env_imports,
-                        env_wrappers=env_wrappers, drop_obs_keys=drop_obs_keys)
+                        env_wrappers=env_wrappers, drop_obs_keys=drop_obs_keys,
+                        atari_wrappers=atari_wrappers, training=False)
     try:
         obs, _ = envs.reset(seed=seed)
         returns: list[float] = []

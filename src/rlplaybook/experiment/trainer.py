@@ -67,6 +67,10 @@ class TrainerConfig:
                                  "process can import: why (such a run reloads only in Python, passing "
                                  "the same env again)")
     frame_stack: int = param(1, "stack the last N observations (1: off)", min=1, max=64)
+    atari_wrappers: Literal["auto", "off"] = param(
+        "auto", "the standard Atari stack on ALE ids (auto; docs/atari.md): no-op reset, frame skip 4 "
+        "with max-pooling, 84x84 grey, 4 frames stacked, FIRE reset; life loss ends an episode and "
+        "rewards are clipped in training only. off: the raw env")
     episode_window: int = param(20, "recent episodes behind episode/return_mean", min=1)
     tensorboard: bool = param(True, "also write TensorBoard event files to tb/")
     progress: Literal["auto", "on", "off"] = param("auto", "live progress bar (auto: on a tty)")

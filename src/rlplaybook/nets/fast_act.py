@@ -6,10 +6,12 @@ faster. The mirror holds numpy *views* of the torch parameters (no copies), so o
 steps and load_state_dict (both in place) show up at once; if a parameter's storage is
 replaced (`param.data = ...`, `.double()`), the views are rebuilt on the next call.
 
-Covered: flat float Box obs, MLP trunks without LayerNorm (tanh or relu), Discrete
-(masks included) and unsquashed Box actions. Anything else acts through torch (a squashed
-Gaussian's log-prob near the bounds is sensitive to the last float bit of atanh, so it is
-left to the one implementation the update also uses).
+Covered (`supports_fast_act`, the one place that decides): flat float Box obs, MLP trunks
+without LayerNorm (tanh or relu), Discrete (masks included) and unsquashed Box actions, on
+the CPU. Anything else acts through torch (a squashed Gaussian's log-prob near the bounds is
+sensitive to the last float bit of atanh, so it is left to the one implementation the update
+also uses). The log-probs restate nets/distributions.py's in numpy;
+tests/algos/test_ppo_backends.py checks that they agree.
 Sampling draws from the model's own numpy Generator, so acting is seeded and resumable.
 """
 
@@ -25,21 +27,37 @@ from rlplaybook.nets.mlp import MLP
 FAST_ACTIVATIONS = ("tanh", "relu")
 
 
-def supports_fast_act(model) -> bool:
-    trunks = [model.actor_encoder] + ([] if model.shared else [model.critic_encoder])
-    plain_mlp = all(
-        e.features is None
-        and isinstance(e.trunk, MLP)
-        and not e.trunk.layer_norm
-        and e.trunk.activation in FAST_ACTIVATIONS
-        for e in trunks
-    )
+def plain_mlp_unsupported(model, activations: tuple[str, ...]) -> str | None:
+    """Why `model` is not an ActorCritic that a hand-written mirror of it (this numpy acting
+    pass, PPO's hand-derived update) can run: a feed-forward one whose trunks are plain MLPs
+    (Linear + one of `activations`, no LayerNorm) on flat float Box observations, with a
+    Categorical or unsquashed Gaussian head, on the CPU. None: it is one."""
+    if model.recurrent:
+        return "recurrent policy (recurrent=true)"
+    for encoder in [model.actor_encoder] + ([] if model.shared else [model.critic_encoder]):
+        if encoder.features is not None:
+            return (f"observations go through a featurizer ({type(encoder.features).__name__}), "
+                    "not a flat float Box")
+        trunk = encoder.trunk
+        if not isinstance(trunk, MLP) or trunk.layer_norm:
+            return "trunk is not an MLP without LayerNorm"
+        if trunk.activation not in activations:
+            return f"activation={trunk.activation} (supported: {', '.join(activations)})"
     head = model.action_head
-    head_ok = isinstance(head, CategoricalHead) or (
-        isinstance(head, GaussianHead) and not head.squash
-    )
-    on_cpu = all(p.device.type == "cpu" for p in model.parameters())
-    return not model.recurrent and plain_mlp and head_ok and on_cpu
+    if isinstance(head, GaussianHead) and head.squash:
+        return "tanh-squashed Gaussian head (squash=true)"
+    if not isinstance(head, (CategoricalHead, GaussianHead)):
+        return f"{type(head).__name__} (supported: Discrete and Box actions)"
+    devices = {p.device.type for p in model.parameters()}
+    if devices != {"cpu"}:
+        return f"parameters on {', '.join(sorted(devices - {'cpu'}))}, not the CPU"
+    return None
+
+
+def supports_fast_act(model) -> bool:
+    """Whether `ActorCritic.act` runs the numpy mirror (checked at construction and again
+    whenever a parameter's storage moves)."""
+    return plain_mlp_unsupported(model, FAST_ACTIVATIONS) is None
 
 
 def _layers(mlp: MLP) -> list[tuple[torch.nn.Linear, str | None]]:
@@ -65,7 +83,7 @@ class NumpyActor:
         ptrs = tuple(p.data_ptr() for p in self.params)
         if ptrs == self.ptrs:
             return True
-        if any(p.device.type != "cpu" for p in self.params):
+        if not supports_fast_act(self.model):  # e.g. moved off the CPU
             return False
         self.ptrs = ptrs
 
