@@ -179,14 +179,18 @@ def test_every_dqn_variant_passes_the_discrete_probes(variant):
 
 
 @pytest.mark.slow
-def test_dqn_solves_cartpole(tmp_path):
-    """Budget: 50,000 env steps (the shipped preset), stopping at the first evaluation
-    (every 2,500 steps, 10 greedy episodes) with mean return >= 475; ~1-2 min on 2 cores."""
-    spec = run.resolve("dqn", "CartPole-v1",
-                       sets={"tensorboard": False, "eval_every": 2_500, "stop_at_return": 475},
-                       flags={"seed": 0, "total_steps": 50_000})
-    start = time.perf_counter()
-    summary, _ = run.train(spec, str(tmp_path / "run"), console=False)
+def test_dqn_holds_cartpole_at_the_end_of_its_budget_on_every_seed(tmp_path):
+    """The shipped preset, its full 50,000-step budget, seeds 0-2 fixed before looking: the
+    *final* greedy evaluation (10 episodes, no early stop) must be >= 475 in the median and
+    no seed may end below 400. The old preset ended at 59 / 500 / 36 on these seeds."""
+    finals, start = [], time.perf_counter()
+    for seed in (0, 1, 2):
+        spec = run.resolve("dqn", "CartPole-v1", sets={"tensorboard": False, "progress": "off",
+                                                       "eval_every": 0, "alerts": False},
+                           flags={"seed": seed, "total_steps": 50_000})
+        summary, _ = run.train(spec, str(tmp_path / f"s{seed}"), console=False)
+        assert summary["time/steps"] == 50_000 and "stop_reason" not in summary
+        finals.append(summary["eval/return_mean"])
     wall = time.perf_counter() - start
-    print(f"dqn CartPole-v1: {summary['eval/return_mean']:.1f} at {summary['time/steps']} steps, {wall:.0f}s")
-    assert summary["eval/return_mean"] >= 475, (summary, wall)
+    print(f"dqn CartPole-v1 final greedy returns {finals}, {wall:.0f}s")
+    assert np.median(finals) >= 475 and min(finals) >= 400, (finals, wall)

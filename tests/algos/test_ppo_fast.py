@@ -105,8 +105,10 @@ def test_gradient_matches_autograd(head, activation, normalize_advantages, share
     {"shared_network": True, "batch_size": 1024, "clip_schedule": "linear", "ent_coef_final": 0.0},
     {"target_kl": 0.005, "n_epochs": 6},
     {"clip_value": 0.3, "batch_size": 40},
+    {"ent_coef": 0.0, "batch_size": 40},  # H only a diagnostic: computed once, after the epochs
+    {"ent_coef": 0.0, "batch_size": N_ENVS * N_STEPS},
 ], ids=["default", "whole-rollout", "relu-deep-uneven-noclip", "linear", "shared-schedules",
-                         "target_kl", "clip_value"])
+                         "target_kl", "clip_value", "no-entropy-bonus", "no-entropy-bonus-whole-rollout"])
 def test_learn_matches_autograd(head, settings):
     fast_agent, slow_agent = make_agent(head, **settings), make_agent(head, **settings)
     fast = fast_update_of(fast_agent)
@@ -190,8 +192,10 @@ def test_storage_moved_is_reflattened():
 
 
 @pytest.mark.parametrize("batch_size", [40, N_ENVS * N_STEPS], ids=["minibatches", "whole-rollout"])
-def test_masked_rollout_takes_the_fast_path_and_matches_autograd(batch_size):
-    fast_agent, slow_agent = (make_agent(masked=True, batch_size=batch_size) for _ in range(2))
+@pytest.mark.parametrize("ent_coef", [0.0, 0.05])
+def test_masked_rollout_takes_the_fast_path_and_matches_autograd(batch_size, ent_coef):
+    fast_agent, slow_agent = (make_agent(masked=True, batch_size=batch_size, ent_coef=ent_coef)
+                              for _ in range(2))
     assert not fast_agent.buffer.action_masks.all()
     fast = fast_update_of(fast_agent)
     assert fast.applies()
@@ -200,7 +204,7 @@ def test_masked_rollout_takes_the_fast_path_and_matches_autograd(batch_size):
     assert fast_metrics["ppo/policy_loss"] == pytest.approx(slow_metrics["ppo/policy_loss"], rel=1e-5)
     torch.testing.assert_close(params_of(fast_agent), params_of(slow_agent), rtol=1e-5, atol=1e-6)
     # without the masks the entropy (over the valid actions only) would be another number
-    unmasked = make_agent(masked=True, batch_size=batch_size)
+    unmasked = make_agent(masked=True, batch_size=batch_size, ent_coef=ent_coef)
     unmasked.buffer.action_masks[:] = True
     assert fast_update_of(unmasked).learn()["ppo/entropy"] > fast_metrics["ppo/entropy"] + 0.05
 

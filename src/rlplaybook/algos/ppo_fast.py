@@ -302,7 +302,7 @@ class FastPPOUpdate:
         else:
             log_prob = dist.log_prob(mb.actions)[:, None]
         # without the entropy bonus a Categorical's H is only a diagnostic: `_epochs` computes
-        # it for all steps at once (a quarter of the small ops of a step otherwise)
+        # it for all steps at once (four more small ops per step otherwise, ~2% of a step)
         entropy = None if self.categorical and not ent_coef else dist.entropy()
         terms = ppo_loss(log_prob - mb.old_log_probs, mb.advantages, value,
                          mb.old_values, mb.returns, entropy, clip, c.clip_value, c.vf_coef, ent_coef)
@@ -316,7 +316,7 @@ class FastPPOUpdate:
         d_entropy = -terms.ent_coef / n  # the same for every sample
         d_value = value_loss_gradient(terms, value, mb.old_values, c.clip_value, terms.vf_coef / n)
         if self.categorical:
-            log_probs = dist.logits  # normalised, masked actions at log 0 = MASKED_LOGIT
+            log_probs = dist.logits  # log pi(.|s); about MASKED_LOGIT at a masked action, so p = 0
             probs = log_probs.exp()
             # d log pi(a|s) / d logits = onehot(a) - pi(.|s)
             d_out = (mb.onehot - probs).mul_(d_log_prob)
