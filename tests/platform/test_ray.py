@@ -117,10 +117,13 @@ def test_distributed_ppo_learns_cartpole(tmp_path, capsys, local_ray):
 @pytest.mark.slow
 def test_distributed_dqn_collection(tmp_path, capsys, local_ray):
     """Off-policy collection: 2 Ray runners x 2 envs feed one DQN learner's replay (the
-    CartPole preset, 6k steps): every collected step reaches the replay, the learner trains,
+    CartPole preset with its 1-step, constant-lr settings of before issue 19, which suit a
+    6k-step run; 6k steps): every collected step reaches the replay, the learner trains,
     and the greedy return is well above a random policy's ~22 (measured: 150.1)."""
     run_dir = str(tmp_path / "q")
     assert cli.main(["train", "dqn", "--env", "CartPole-v1", "--steps", "6000", "--set", "n_envs=4",
+                     "--set", "n_step=1", "--set", "lr_schedule=constant",
+                     "--set", "target_update_interval=128",
                      "--ray-workers", "2", "--set", "tensorboard=false", "--run-dir", run_dir,
                      "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
@@ -139,7 +142,7 @@ def test_ray_workers_must_split_n_envs(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("algo,sets,match", [("random", {}, "not 'random'"), ("reinforce", {}, "not 'reinforce'"),
-                                             ("dqn", {"her": True}, "her=true"),
+                                             ("dqn", {"her": True, "n_step": 1}, "her=true"),
                                              ("ppo", {"normalize_obs": True}, "normalize_obs"),
                                              ("ppo", {"recurrent": True}, "recurrent")])
 def test_distributed_refuses_what_it_cannot_split(algo, sets, match):

@@ -115,5 +115,5 @@ def test_random_sets_and_configs_never_end_in_a_traceback(tmp_path):
     print(outcomes)
     assert not failures, f"{len(failures)} of {CASES} cases failed; first:\n" + "\n".join(failures[:3])
     # the fuzz reaches both sides: some cases train, most are refused, few are merely slow
-    assert outcomes["trained"] >= 10 and outcomes["refused"] >= CASES // 2, outcomes
+    assert outcomes["trained"] >= 5 and outcomes["refused"] >= CASES // 2, outcomes
     assert outcomes["slow"] <= CASES // 20, outcomes

@@ -50,7 +50,7 @@ class OffPolicyConfig:
     per_eps: float = param(1e-6, "added to |TD error| so no priority is 0", min=0.0, min_exclusive=True)
     her: bool = param(False, "hindsight goal relabelling (Dict goal envs)")
     her_strategy: Literal["future", "final", "episode"] = param("future", "where relabelled goals come from")
-    her_k: int = param(4, "relabelled per real transition (seed: 4:1)", min=1)
+    her_k: int = param(4, "relabelled per real transition (suggested: 4:1)", min=1)
     her_reward: Literal["sparse", "env"] = param(
         "sparse", "relabelled reward: sparse -(distance > threshold), or the bound env's compute_reward")
     her_distance_threshold: float = param(0.05, "goal tolerance of her_reward=sparse", min=0.0)

@@ -37,8 +37,8 @@ from rlplaybook.nets.mlp import VALUE_GAIN, orthogonal_init
 
 @dataclass
 class PPOConfig(OnPolicyConfig):
-    n_epochs: int = param(10, "passes over each rollout (seed: 3-10)", min=1)
-    batch_size: int = param(256, "minibatch size (seed: 64-256)", min=1)
+    n_epochs: int = param(10, "passes over each rollout (suggested: 3-10)", min=1)
+    batch_size: int = param(256, "minibatch size (suggested: 64-256)", min=1)
     clip_eps: float = param(0.2, "clip range epsilon of the probability ratio", min=0.0, min_exclusive=True)
     clip_schedule: Literal["constant", "linear"] = param("constant", "clip range decay to 0")
     clip_value: float | None = param(None, "clip V around its old value by this (None: off)", min=0.0)
