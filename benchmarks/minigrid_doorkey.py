@@ -111,7 +111,8 @@ def main() -> None:
         summary = rlplaybook.train("ppo", DOORKEY, steps=args.steps, run_dir=run_dir, seed=seed,
                                    overwrite=True, console=False, torch_threads=1, progress="off",
                                    tensorboard=False, checkpoint_every=args.every, keep_checkpoints=100,
-                                   eval_every=args.every)
+                                   eval_every=args.every,
+                                   eval_deterministic=True)  # the preset samples; "final_greedy" is greedy
         wall = time.perf_counter() - start
         print(json.dumps({"seed": seed, "final_greedy": summary["eval/return_mean"],
                           "fps": summary["time/fps"], "wall_s": round(wall, 1)}), flush=True)

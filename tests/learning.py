@@ -22,7 +22,7 @@ from typing import Any
 
 from rlplaybook.experiment import run
 
-QUIET = {"tensorboard": False, "progress": "off"}
+QUIET = {"tensorboard": False, "progress": "off", "alerts": False}
 
 
 def final_evaluations(algo: str, env: str, *, seeds: Sequence[int], steps: int,
@@ -37,7 +37,7 @@ def final_evaluations(algo: str, env: str, *, seeds: Sequence[int], steps: int,
             spec = run.resolve(algo, env, sets=sets, flags={"seed": seed, "total_steps": steps})
             start = time.perf_counter()
             summary, _ = run.train(spec, f"{root}/s{seed}", console=False)
-            assert summary["time/steps"] >= steps, (seed, summary)  # the whole budget ran
+            assert summary["time/steps"] >= steps and "stop_reason" not in summary, (seed, summary)
             values.append(float(summary[key]))
             print(f"{algo} {env} seed {seed}: {key} {values[-1]:.3f} after {summary['time/steps']} steps, "
                   f"{time.perf_counter() - start:.0f} s")

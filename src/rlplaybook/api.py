@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from rlplaybook.core.errors import EnvError
+from rlplaybook.core.errors import ConfigError, EnvError
 
 
 def train(algo: str, env: Any, steps: int | None = None, run_dir: str | None = None,
@@ -94,6 +94,7 @@ class Policy:
         finally:
             env.close()
         self._started: int | None = None  # recurrent agents: batch size of the running memory
+        self._rng = np.random.default_rng(spec.trainer.seed)  # predict(deterministic=False) draws
 
     def make_env(self, **make_kwargs: Any) -> Any:
         """One env as the run builds it (e.g. `render_mode="human"`)."""
@@ -119,15 +120,21 @@ class Policy:
         single = _is_single(self.observation_space, obs)
         batch = _batched(self.observation_space, obs, single)
         n = _batch_size(self.observation_space, batch)
+        kwargs: dict[str, Any] = {}
         if getattr(self.agent, "recurrent", False):
             if episode_start is None:
                 starts = np.full(n, self._started != n)
             else:
                 starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,)).copy()
             self._started = n
-            actions = self.agent.act(batch, deterministic=deterministic, episode_starts=starts)
-        else:
-            actions = self.agent.act(batch, deterministic=deterministic)
+            kwargs["episode_starts"] = starts
+        if deterministic:
+            actions = self.agent.act(batch, deterministic=True, **kwargs)
+        else:  # the training act would move the loaded agent's normaliser and pending transition
+            if not hasattr(self.agent, "act_sampled"):
+                raise ConfigError(f"predict(deterministic=False) is not available for {self.spec.algo}: "
+                                  "sampled actions are offered by ppo, a2c and reinforce")
+            actions = self.agent.act_sampled(batch, self._rng, **kwargs)
         actions = np.asarray(actions)
         if not single:
             return actions
@@ -135,15 +142,18 @@ class Policy:
             return int(actions[0])
         return actions[0]
 
-    def evaluate(self, episodes: int | None = None) -> dict[str, Any]:
-        """Greedy evaluation on the run's evaluation seeds (what `rlplaybook eval` prints)."""
+    def evaluate(self, episodes: int | None = None, deterministic: bool | None = None) -> dict[str, Any]:
+        """Evaluation on the run's evaluation seeds (what `rlplaybook eval` prints): greedy or
+        sampled as `deterministic` says (None: the run's `eval_deterministic`)."""
         from rlplaybook.envs.sources import env_options
         from rlplaybook.experiment.evaluation import eval_seed, evaluate
         from rlplaybook.experiment.run import env_wrap
 
         t = self.spec.trainer
         result = evaluate(self.agent, self.spec.env, episodes or t.eval_episodes,
-                          seed=eval_seed(t.seed), wrap=env_wrap(self.spec, False), **env_options(t))
+                          seed=eval_seed(t.seed), wrap=env_wrap(self.spec, False),
+                          deterministic=t.eval_deterministic if deterministic is None else deterministic,
+                          **env_options(t))
         result["time/steps"] = self.steps
         return result
 

@@ -74,16 +74,24 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
                    help="with --resume: accept a config.yaml edited since the checkpoint (recorded)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--ray-workers", type=int, metavar="W",
-                   help="collect with W Ray env runners, n_envs/W envs each (ppo, a2c)")
+                   help="collect with W Ray env runners, n_envs/W envs each (trainer field "
+                        "`ray_workers`; ppo, a2c, dqn, sac, td3)")
     p.add_argument("--ray-address", help="Ray cluster for --ray-workers (default: a local Ray)")
 
-    p = sub.add_parser("eval", help="reload a run's agent and evaluate it greedily")
+    p = sub.add_parser("eval", help="reload a run's agent and evaluate it (greedy, or sampled as "
+                       "the run's eval_deterministic says)")
     p.add_argument("run_dir")
     p.add_argument("--episodes", type=int, help="episodes (default: the run's eval_episodes)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--sampled", dest="deterministic", action="store_false", default=None,
+                      help="actions sampled from the policy, seeded from the run's evaluation seed "
+                           "(default: the run's eval_deterministic)")
+    mode.add_argument("--greedy", dest="deterministic", action="store_true", default=None,
+                      help="the greedy action (default: the run's eval_deterministic)")
     p.add_argument("--checkpoint", help="a checkpoint file (default: the latest)")
     p.add_argument("--video", nargs="?", const="", metavar="DIR",
-                   help="also record greedy episodes to MP4 in DIR (default RUN_DIR/videos/, "
-                        "which `rlplaybook report` embeds; needs the video extra)")
+                   help="also record evaluation episodes (greedy, or as --sampled says) to MP4 in DIR "
+                        "(default RUN_DIR/videos/, which `rlplaybook report` embeds; needs the video extra)")
     p.add_argument("--video-episodes", type=int, default=1, metavar="N",
                    help="episodes to record with --video (default 1)")
     p.add_argument("--json", action="store_true")
@@ -187,20 +195,20 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.allow_config_change and not args.resume:
         raise RLPlaybookError("--allow-config-change goes with --resume RUN_DIR")
     if args.resume:
-        if args.algo or args.env or sets or args.config or args.seed is not None:
-            raise RLPlaybookError("--resume takes only --steps (the run's config.yaml holds the rest)")
+        if (args.algo or args.env or sets or args.config or args.seed is not None
+                or args.ray_workers is not None):
+            raise RLPlaybookError("--resume takes only --steps and --ray-address (the run's config.yaml "
+                                  "holds the rest)")
         summary, run_dir = run.resume(args.resume, total_steps=args.steps,
-                                      allow_config_change=args.allow_config_change)
+                                      allow_config_change=args.allow_config_change,
+                                      ray_address=args.ray_address)
     else:
-        spec = run.resolve(args.algo, args.env, args.config, sets,
-                           {"seed": args.seed, "total_steps": args.steps})
-        if args.ray_workers is not None or args.ray_address:
-            from rlplaybook.distributed.rollouts import train_on_ray
-
-            summary, run_dir = train_on_ray(spec, args.run_dir, args.ray_workers or 1, args.ray_address,
-                                            overwrite=args.overwrite)
-        else:
-            summary, run_dir = run.train(spec, args.run_dir, overwrite=args.overwrite)
+        flags = {"seed": args.seed, "total_steps": args.steps, "ray_workers": args.ray_workers}
+        spec = run.resolve(args.algo, args.env, args.config, sets, flags)
+        if args.ray_address and not spec.trainer.ray_workers:  # a cluster named: one runner at least
+            spec = run.resolve(args.algo, args.env, args.config, sets, {**flags, "ray_workers": 1})
+        summary, run_dir = run.train(spec, args.run_dir, overwrite=args.overwrite,
+                                     ray_address=args.ray_address)
     _print_result({**summary, "run_dir": run_dir}, args.json)
     return 0
 
@@ -215,8 +223,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.video is not None:  # first: an env that cannot render fails before the evaluation
         from rlplaybook.experiment.video import record_videos
 
-        video = record_videos(args.run_dir, args.video or None, args.video_episodes, args.checkpoint)
-    _print_result({**evaluate_run(args.run_dir, args.episodes, args.checkpoint), **video}, args.json)
+        video = record_videos(args.run_dir, args.video or None, args.video_episodes, args.checkpoint,
+                              deterministic=args.deterministic)
+    result = evaluate_run(args.run_dir, args.episodes, args.checkpoint, deterministic=args.deterministic)
+    _print_result({**result, **video}, args.json)
     return 0
 
 

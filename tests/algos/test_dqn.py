@@ -3,17 +3,15 @@ bootstrap masks, and (slow) CartPole and the probe envs for every variant."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from learning import assert_learns
 
 from rlplaybook.algos.dqn import DQN, DQNConfig
 from rlplaybook.core.agent import Transition
 from rlplaybook.core.config import apply_overrides, validate
-from rlplaybook.experiment import run
 from rlplaybook.experiment.probe import applicable_probes, run_probe
 from rlplaybook.nets.q_networks import NoisyLinear, QNetwork
 
@@ -179,18 +177,10 @@ def test_every_dqn_variant_passes_the_discrete_probes(variant):
 
 
 @pytest.mark.slow
-def test_dqn_holds_cartpole_at_the_end_of_its_budget_on_every_seed(tmp_path):
+def test_dqn_holds_cartpole_at_the_end_of_its_budget_on_every_seed():
     """The shipped preset, its full 50,000-step budget, seeds 0-2 fixed before looking: the
     *final* greedy evaluation (10 episodes, no early stop) must be >= 475 in the median and
-    no seed may end below 400. The old preset ended at 59 / 500 / 36 on these seeds."""
-    finals, start = [], time.perf_counter()
-    for seed in (0, 1, 2):
-        spec = run.resolve("dqn", "CartPole-v1", sets={"tensorboard": False, "progress": "off",
-                                                       "eval_every": 0, "alerts": False},
-                           flags={"seed": seed, "total_steps": 50_000})
-        summary, _ = run.train(spec, str(tmp_path / f"s{seed}"), console=False)
-        assert summary["time/steps"] == 50_000 and "stop_reason" not in summary
-        finals.append(summary["eval/return_mean"])
-    wall = time.perf_counter() - start
-    print(f"dqn CartPole-v1 final greedy returns {finals}, {wall:.0f}s")
-    assert np.median(finals) >= 475 and min(finals) >= 400, (finals, wall)
+    no seed may end below 400 (seeds 0-7 all end at 500 here; the floor leaves room for
+    another machine's rounding, not for a collapse). The old preset ended at 59 / 500 / 36
+    on these seeds. ~1 min per seed on 2 cores."""
+    assert_learns("dqn", "CartPole-v1", seeds=(0, 1, 2), steps=50_000, median=475, floor=400)

@@ -4,12 +4,12 @@ reward, and (slow) that DQN + HER solves 15 bits where DQN alone does not."""
 from __future__ import annotations
 
 import json
-import time
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
+from learning import assert_does_not_learn, assert_learns
 
 from rlplaybook.buffers.her import HerReplayBuffer, sparse_goal_reward
 from rlplaybook.core.errors import ConfigError, EnvError
@@ -205,28 +205,21 @@ def test_her_on_an_env_without_goals_names_the_space():
 
 
 # ---- learning -----------------------------------------------------------------------------
-def train_bitflip(tmp_path, her: bool, name: str):
-    spec = run.resolve("dqn", "rlplaybook/BitFlip-v0", sets={"tensorboard": False, "her": her},
-                       flags={"seed": 0})
-    start = time.perf_counter()
-    summary, _ = run.train(spec, str(tmp_path / name), console=False)
-    wall = time.perf_counter() - start
-    print(f"dqn BitFlip-v0 her={her}: success {summary['eval/success_rate']:.2f} after "
-          f"{summary['time/steps']} steps, {wall:.0f} s")
-    return summary, wall, spec.trainer.total_steps
+HER_STEPS = 10_000  # the preset's 15,000 are for the benchmark; 1.0 by ~10k on seeds 0-2
 
 
 @pytest.mark.slow
-def test_dqn_with_her_solves_15_bits(tmp_path):
-    """Budget: the shipped preset (n_bits=15, stops at an evaluation success >= 0.9, at most
-    its total_steps); ~1-2 min on a 2-core CPU."""
-    summary, wall, budget = train_bitflip(tmp_path, her=True, name="her")
-    assert summary["eval/success_rate"] >= 0.9, (summary, wall)
-    assert summary["time/steps"] <= budget
+def test_dqn_with_her_solves_15_bits():
+    """The shipped preset (n_bits=15, HER future k=4) for 10,000 env steps, seeds 0-2: the
+    final evaluation's success rate (20 episodes) has median >= 0.9, none below 0.8.
+    ~1.5-3 min per seed on 2 cores."""
+    assert_learns("dqn", "rlplaybook/BitFlip-v0", seeds=(0, 1, 2), steps=HER_STEPS, median=0.9,
+                  floor=0.8, sets={"eval_every": 0}, key="eval/success_rate")
 
 
 @pytest.mark.slow
-def test_dqn_without_her_fails_15_bits_on_the_same_budget(tmp_path):
-    """Same preset and budget with her=false: the sparse reward never shows the way."""
-    summary, wall, _ = train_bitflip(tmp_path, her=False, name="plain")
-    assert summary["eval/success_rate"] < 0.1, (summary, wall)
+def test_dqn_without_her_fails_15_bits_on_the_same_budget():
+    """Same preset, budget and seeds with her=false: the sparse reward never shows the way
+    (success <= 0.05 in the median, no seed above 0.1)."""
+    assert_does_not_learn("dqn", "rlplaybook/BitFlip-v0", seeds=(0, 1, 2), steps=HER_STEPS, median=0.05,
+                          ceiling=0.1, sets={"her": False, "eval_every": 0}, key="eval/success_rate")

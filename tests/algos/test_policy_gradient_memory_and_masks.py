@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from learning import assert_does_not_learn, assert_learns
 
 from rlplaybook.experiment import run
 
@@ -62,11 +63,16 @@ def train(tmp_path, env, algo="ppo", **sets):
 
 
 @pytest.mark.slow
-def test_recurrent_ppo_remembers_the_cue_and_feed_forward_cannot(tmp_path):
-    with_memory = train(tmp_path / "gru", "test/CueRecall-v0", recurrent=True)
-    without = train(tmp_path / "mlp", "test/CueRecall-v0", recurrent=False)
-    assert with_memory["eval/return_mean"] >= 0.9, with_memory
-    assert without["eval/return_mean"] <= 0.3, without
+def test_recurrent_ppo_remembers_the_cue_and_feed_forward_cannot():
+    """12,000 env steps, seeds 0-2, final greedy evaluation over 100 episodes (the 2-step
+    episodes are cheap, and 100 keep a memoryless policy's chance score near its expected 0:
+    it answers blind, right about half the time)."""
+    sets = {"n_envs": 8, "n_steps": 16, "lr": 3e-3, "lr_schedule": "constant", "ent_coef": 0.0,
+            "batch_size": 64, "eval_every": 0, "eval_episodes": 100}
+    assert_learns("ppo", "test/CueRecall-v0", seeds=(0, 1, 2), steps=12_000, median=0.9, floor=0.9,
+                  sets={**sets, "recurrent": True})
+    assert_does_not_learn("ppo", "test/CueRecall-v0", seeds=(0, 1, 2), steps=12_000, median=0.3,
+                          ceiling=0.4, sets={**sets, "recurrent": False})
 
 
 @pytest.mark.parametrize("algo", ["ppo", "a2c"])

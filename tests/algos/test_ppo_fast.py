@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from learning import assert_learns
 
-from rlplaybook.algos.ppo import PPO, PPOConfig, normalized, ppo_loss
+from rlplaybook.algos.ppo import PPO, PPOConfig, ppo_loss
 from rlplaybook.algos.ppo_fast import FastPPOUpdate, fast_backend_unsupported
 from rlplaybook.core.errors import ConfigError
+from rlplaybook.core.returns import normalize_advantages
 
 N_ENVS, N_STEPS = 4, 24
 OBS = spaces.Box(-np.inf, np.inf, (5,), np.float32)
@@ -60,7 +62,7 @@ def autograd_gradient(agent: PPO, mb, clip: float, ent_coef: float) -> torch.Ten
     """The flat gradient of PPO.learn's loss (ppo_loss) by autograd."""
     c = agent.config
     dist, value = agent.net.dist_and_value(mb.obs, mb.masks)
-    adv = normalized(mb.advantages) if c.normalize_advantages else mb.advantages
+    adv = normalize_advantages(mb.advantages) if c.normalize_advantages else mb.advantages
     terms = ppo_loss(dist.log_prob(mb.actions) - mb.old_log_probs, adv, value, mb.old_values, mb.returns,
                      dist.entropy(), clip, c.clip_value, c.vf_coef, ent_coef)
     grads = torch.autograd.grad(terms.loss, list(agent.net.parameters()))
@@ -235,15 +237,14 @@ def test_unsupported_configurations_use_autograd(head, obs_space, settings):
 
 
 @pytest.mark.slow
-def test_ppo_with_the_fast_update_solves_cartpole(tmp_path, monkeypatch):
-    from rlplaybook.experiment import run
-
+def test_ppo_with_the_fast_update_holds_cartpole(monkeypatch):
+    """PPO's CartPole learning test (tests/algos/test_policy_gradient_learning.py leaves it
+    here): the shipped preset for 50,000 env steps (its 100,000 are for the benchmark),
+    seeds 0-2, the final greedy evaluation judged; the fast update must do the learning.
+    Seeds 0-2 ended at 500 here; ~20-40 s per seed."""
     calls = []
     learn = FastPPOUpdate.learn
     monkeypatch.setattr(FastPPOUpdate, "learn", lambda self: calls.append(1) or learn(self))
-    spec = run.resolve("ppo", "CartPole-v1", sets={"stop_at_return": 475, "eval_every": 10_000,
-                                                    "tensorboard": False},
-                       flags={"total_steps": 100_000, "seed": 0})
-    summary, _ = run.train(spec, str(tmp_path / "run"), console=False)
+    assert_learns("ppo", "CartPole-v1", seeds=(0, 1, 2), steps=50_000, median=475, floor=400,
+                  sets={"eval_every": 0})
     assert calls  # the fast path did the learning
-    assert summary["eval/return_mean"] >= 475, summary

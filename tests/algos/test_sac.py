@@ -3,16 +3,14 @@ and (slow) the continuous probes and Pendulum."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from learning import assert_learns
 
 from rlplaybook.algos.sac import SAC, SACConfig
 from rlplaybook.core.config import apply_overrides, validate
-from rlplaybook.experiment import run
 from rlplaybook.experiment.probe import applicable_probes, run_probe
 from rlplaybook.nets.q_networks import SquashedGaussianActor, TwinQ
 
@@ -109,15 +107,10 @@ def test_sac_passes_the_continuous_probes():
 
 
 @pytest.mark.slow
-def test_sac_solves_pendulum_within_20k_steps(tmp_path):
-    """Budget: 20,000 env steps (the shipped preset), evaluating every 1,000 steps and
-    stopping at the first mean return >= -200; ~30-60 s on 2 cores."""
-    spec = run.resolve("sac", "Pendulum-v1",
-                       sets={"tensorboard": False, "eval_every": 1_000, "stop_at_return": -200},
-                       flags={"seed": 0, "total_steps": 20_000})
-    start = time.perf_counter()
-    summary, _ = run.train(spec, str(tmp_path / "run"), console=False)
-    wall = time.perf_counter() - start
-    print(f"sac Pendulum-v1: {summary['eval/return_mean']:.1f} at {summary['time/steps']} steps, {wall:.0f}s")
-    assert summary["eval/return_mean"] >= -200, (summary, wall)
-    assert summary["time/steps"] <= 20_000
+def test_sac_holds_pendulum_at_the_end_of_8k_steps():
+    """The shipped preset (64x64, lr 1e-3, batch 128) cut to 8,000 env steps (its 20,000 are
+    for the benchmark; SAC swings Pendulum up by ~3-5k steps), seeds 0-2, final greedy
+    evaluation of 10 episodes: median >= -200, none below -400 (a seed that never learned
+    ends near -1,200). Seeds 0-2 ended at -146, -155, -132 here; ~1-3 min per seed."""
+    assert_learns("sac", "Pendulum-v1", seeds=(0, 1, 2), steps=8_000, median=-200, floor=-400,
+                  sets={"eval_every": 0})

@@ -3,16 +3,14 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from learning import assert_learns
 
 from rlplaybook.algos.td3 import TD3, TD3Config
 from rlplaybook.core.config import apply_overrides, validate
-from rlplaybook.experiment import run
 from rlplaybook.experiment.probe import applicable_probes, run_probe
 
 OBS = spaces.Box(-np.inf, np.inf, (3,), np.float32)
@@ -82,14 +80,9 @@ def test_td3_passes_the_continuous_probes():
 
 
 @pytest.mark.slow
-def test_td3_solves_pendulum(tmp_path):
-    """Budget: 20,000 env steps (the shipped preset), evaluating every 1,000 steps and
-    stopping at the first mean return >= -250; ~1 min on 2 cores."""
-    spec = run.resolve("td3", "Pendulum-v1",
-                       sets={"tensorboard": False, "eval_every": 1_000, "stop_at_return": -250},
-                       flags={"seed": 0, "total_steps": 20_000})
-    start = time.perf_counter()
-    summary, _ = run.train(spec, str(tmp_path / "run"), console=False)
-    wall = time.perf_counter() - start
-    print(f"td3 Pendulum-v1: {summary['eval/return_mean']:.1f} at {summary['time/steps']} steps, {wall:.0f}s")
-    assert summary["eval/return_mean"] >= -250, (summary, wall)
+def test_td3_holds_pendulum_at_the_end_of_8k_steps():
+    """The shipped preset (gamma 0.98, noise 0.1, 64x64, 1k random steps) cut to 8,000 env
+    steps, seeds 0-2, final greedy evaluation of 10 episodes: median >= -250, none below
+    -400. Seeds 0-2 ended at -160, -163, -138 here; ~1-2 min per seed."""
+    assert_learns("td3", "Pendulum-v1", seeds=(0, 1, 2), steps=8_000, median=-250, floor=-400,
+                  sets={"eval_every": 0})

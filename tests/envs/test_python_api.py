@@ -174,6 +174,31 @@ def test_predict_single_and_batch_shapes_discrete(tmp_path):
     assert agent.evaluate(1)["eval/episodes"] == 1
 
 
+def test_sampled_predict_leaves_the_loaded_agent_untouched(tmp_path):
+    """predict(deterministic=False) draws from pi(a|s) with the Policy's own generator: the
+    observation normaliser and the torch RNG do not move, so greedy predictions after it are
+    unchanged; an algorithm that cannot sample for evaluation says so."""
+    import torch
+
+    run_dir = rlplaybook.train("ppo", "Pendulum-v1", steps=64, run_dir=str(tmp_path / "p"), console=False,
+                               normalize_obs=True, **SMALL)["run_dir"]
+    agent = rlplaybook.load(run_dir)
+    batch = np.random.default_rng(0).uniform(-1, 1, (256, 3)).astype(np.float32)
+    greedy = agent.predict(batch)
+    norm_before = {k: np.copy(v) for k, v in vars(agent.agent.obs_rms).items() if isinstance(v, np.ndarray)}
+    torch_state = torch.get_rng_state()
+    sampled = agent.predict(batch, deterministic=False)
+    assert sampled.shape == greedy.shape and not np.allclose(sampled, greedy)  # drawn, not the mean
+    assert torch.equal(torch.get_rng_state(), torch_state)
+    assert all(np.array_equal(v, getattr(agent.agent.obs_rms, k)) for k, v in norm_before.items())
+    assert np.array_equal(agent.predict(batch), greedy)
+
+    dqn_run = rlplaybook.train("dqn", "CartPole-v1", steps=64, run_dir=str(tmp_path / "d"), console=False,
+                               learning_starts=32, eval_episodes=1, tensorboard=False)["run_dir"]
+    with pytest.raises(ConfigError, match="predict\\(deterministic=False\\) is not available for dqn"):
+        rlplaybook.load(dqn_run).predict(np.zeros(4, np.float32), deterministic=False)
+
+
 def test_predict_dict_observations_and_continuous_actions(tmp_path):
     dict_run = rlplaybook.train("ppo", rlp_user_envs.MissionEnv, steps=64, run_dir=str(tmp_path / "d"),
                                 console=False, drop_obs_keys=["mission"], **SMALL)["run_dir"]

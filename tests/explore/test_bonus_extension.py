@@ -106,15 +106,15 @@ def test_heatmap_png_counts_every_training_visit_and_resume_keeps_bonus_state(tm
     summary, run_dir = run.train(spec, str(tmp_path / "r"), console=False)
     png = tmp_path / "r" / "visits.png"
     assert png.is_file() and png.read_bytes()[:4] == b"\x89PNG"
-    _, agent, _ = run.load_run(run_dir)
-    visits = agent.visits.reshape(4, 4)
+    stage = run.load_run(run_dir)[1].stage("bonus")  # the bonus stage of the transition pipeline
+    visits = stage.visits.reshape(4, 4)
     assert visits.sum() == 64  # one visit per training env step (the state arrived in)
     assert visits[0].sum() == 0  # the start row is never arrived in
-    counts = agent.bonus.counts[agent.bonus.keys(np.eye(16, dtype=np.float32))]
-    np.testing.assert_array_equal(counts, agent.visits)  # the count bonus saw the same visits
+    counts = stage.bonus.counts[stage.bonus.keys(np.eye(16, dtype=np.float32))]
+    np.testing.assert_array_equal(counts, stage.visits)  # the count bonus saw the same visits
     summary, _ = run.resume(run_dir, total_steps=96, console=False)
-    _, agent, _ = run.load_run(run_dir)
-    assert agent.visits.sum() == 96 and summary["time/steps"] == 96
+    stage = run.load_run(run_dir)[1].stage("bonus")
+    assert stage.visits.sum() == 96 and summary["time/steps"] == 96
 
 
 # ---- cookbook presets ----------------------------------------------------------------------

@@ -1,5 +1,5 @@
 """The math of each exploration bonus: counts, SimHash, the pseudo-count formula, ICM's
-losses and reward, RND's normalisation, and the mixing wrapper's normalise-clip-scale."""
+losses and reward, RND's normalisation, and the mixing transform's normalise-clip-scale."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from rlplaybook.core.agent import Transition
 from rlplaybook.core.config import apply_overrides, validate
 from rlplaybook.core.errors import EnvError
+from rlplaybook.experiment.transitions import TransitionPipeline
 from rlplaybook.explore.bonuses import (
     BernoulliDensity,
     CountBonus,
@@ -23,7 +24,7 @@ from rlplaybook.explore.bonuses import (
     pseudo_count,
 )
 from rlplaybook.explore.extension import BonusConfig
-from rlplaybook.explore.wrapper import BonusAgent
+from rlplaybook.explore.wrapper import BonusTransform
 
 
 def config(**sets) -> BonusConfig:
@@ -242,8 +243,8 @@ def step(reward):
 
 def test_wrapper_mixes_beta_times_clipped_bonus_and_reports_the_seed_keys():
     inner = Recorder()
-    agent = BonusAgent(inner, FixedBonus([0.5, 9.0]), config(bonus="count", bonus_beta=0.2,
-                                                                 bonus_clip=2.0), total_steps=100)
+    agent = TransitionPipeline(inner, [BonusTransform(FixedBonus([0.5, 9.0]), config(
+        bonus="count", bonus_beta=0.2, bonus_clip=2.0), total_steps=100)])
     agent.observe(step([1.0, -1.0]))
     np.testing.assert_allclose(inner.rewards[0], [1.0 + 0.2 * 0.5, -1.0 + 0.2 * 2.0])
     assert agent.update() is None  # only the inner agent's updates carry metrics
@@ -260,14 +261,15 @@ def test_wrapper_mixes_beta_times_clipped_bonus_and_reports_the_seed_keys():
 def test_wrapper_normalises_by_the_running_std_and_anneals_beta():
     inner = Recorder()
     cfg = config(bonus="rnd", bonus_beta=1.0, bonus_beta_final=0.0, bonus_clip=100.0)
-    agent = BonusAgent(inner, FixedBonus([2.0, 6.0]), cfg, total_steps=8)
+    stage = BonusTransform(FixedBonus([2.0, 6.0]), cfg, total_steps=8)
+    agent = TransitionPipeline(inner, [stage])
     agent.observe(step([0.0, 0.0]))
-    std = np.sqrt(agent.bonus_rms.var)  # std of the raw bonuses seen so far (2 and 6)
+    std = np.sqrt(stage.bonus_rms.var)  # std of the raw bonuses seen so far (2 and 6)
     assert std == pytest.approx(2.0, rel=1e-3)
     np.testing.assert_allclose(inner.rewards[0], np.array([2.0, 6.0]) / std, rtol=1e-6)
-    assert agent.beta() == pytest.approx(0.75)  # 2 of 8 steps: linear 1 -> 0
+    assert stage.beta() == pytest.approx(0.75)  # 2 of 8 steps: linear 1 -> 0
     agent.observe(step([0.0, 0.0]))
-    assert agent.bonus_rms.count == pytest.approx(4, abs=1e-3)
+    assert stage.bonus_rms.count == pytest.approx(4, abs=1e-3)
 
 
 # ---- counts on continuous observations (MountainCar-like: position 1.8 wide, velocity 0.14) ----

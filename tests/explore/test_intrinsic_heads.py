@@ -1,8 +1,10 @@
 """PPO's extra value heads: the two-stream GAE (intrinsic non-episodic, cost episodic) against a
-naive loop, the combined advantages, the plumbing through the bonus and constraint wrappers,
+naive loop, the combined advantages, the plumbing through the bonus and constraint transforms,
 and their bad inputs."""
 
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -13,10 +15,12 @@ from rlplaybook.buffers.rollout import RolloutBuffer
 from rlplaybook.core.agent import Transition
 from rlplaybook.core.config import apply_overrides, validate
 from rlplaybook.core.errors import ConfigError
+from rlplaybook.core.streams import learned_streams
 from rlplaybook.experiment import run
-from rlplaybook.explore.wrapper import BonusAgent
+from rlplaybook.experiment.transitions import TransitionPipeline
+from rlplaybook.explore.wrapper import BonusTransform
 from rlplaybook.safe.lagrange import LagrangeMultiplier
-from rlplaybook.safe.wrapper import LagrangianAgent
+from rlplaybook.safe.wrapper import LagrangianTransform
 
 T, N = 7, 3
 
@@ -100,7 +104,7 @@ def feed(agent, steps: int, with_int: bool = True, with_cost: bool = False, rng=
 def test_int_value_head_combines_advantages_and_bypasses_the_fast_update():
     assert ppo().fast_update is not None  # the plain MLP policy takes the hand-derived path
     agent = ppo(int_value_head=True, ext_adv_coef=2.0, int_adv_coef=1.0)
-    assert agent.fast_update is None and agent.supports_intrinsic and not agent.supports_cost
+    assert agent.fast_update is None and learned_streams(agent) == {"reward", "reward_int"}
     feed(agent, 4)
     buf = agent.buffer
     buf.compute_returns_and_advantages(agent.predict_values(agent._last_next_obs), 0.99, 0.95)
@@ -136,18 +140,16 @@ def test_cost_critic_uses_the_bound_multiplier_in_the_advantage():
     assert both.streams == ("int", "cost")
 
 
-def test_wrappers_pass_the_streams_apart_only_to_agents_that_learn_them():
+def test_transforms_pass_the_streams_apart_to_agents_that_learn_them():
     class Inner:
-        supports_intrinsic = supports_cost = True
+        reward_streams = frozenset({"reward", "reward_int", "cost"})
+        config = SimpleNamespace(int_value_head=True, cost_critic=True)
 
         def __init__(self):
-            self.seen, self.multiplier = [], "unbound"
+            self.seen = []
 
         def observe(self, t):
             self.seen.append(t)
-
-        def bind_cost_multiplier(self, m):
-            self.multiplier = m
 
     class Const:
         def reward(self, obs, action, next_obs):
@@ -156,9 +158,12 @@ def test_wrappers_pass_the_streams_apart_only_to_agents_that_learn_them():
     cfg = validate(apply_overrides(run.resolve("ppo", "rlplaybook/DeepSea-v0").sections["bonus"],
                                    {"bonus": "count", "bonus_beta": 0.5}))
     inner = Inner()
+    learns = learned_streams(inner)
+    assert learns == {"reward", "reward_int", "cost"}
     lam = LagrangeMultiplier(1.0, 0.1, init=0.7)
-    agent = LagrangianAgent(BonusAgent(inner, Const(), cfg, 100), lam, n_envs=2, episodes_per_update=5)
-    assert inner.multiplier is lam
+    agent = TransitionPipeline(inner, [
+        BonusTransform(Const(), cfg, 100, separate="reward_int" in learns),
+        LagrangianTransform(lam, n_envs=2, episodes_per_update=5, separate="cost" in learns)])
     info = {"cost": np.array([1.0, 0.0])}
     agent.observe(Transition(np.zeros(2), np.zeros(2), np.array([1.0, -1.0]), np.zeros(2),
                              np.zeros(2, bool), np.zeros(2, bool), info))

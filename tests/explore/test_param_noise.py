@@ -132,7 +132,7 @@ def test_adapted_weight_noise_explores_a_chain_further_than_action_noise():
     for _ in range(100):  # the adaptation the updates would do, on the chain's states
         noisy.sigma = adapt_sigma(noisy.sigma, noisy.measure(states), noisy.delta, noisy.alpha)
         noisy.resample()
-    plain.base.behaviour_net = None  # the same PPO acting with its own (action-space) noise only
+    plain.base.set_behaviour_policy(None)  # the same PPO acting with its own (action-space) noise only
     without, with_noise = furthest(plain, False), furthest(noisy, True)
     print("furthest state per rollout: action noise", without, "param noise", with_noise)
     # measured: action noise 12-49 (mean 25.6), never the end; param noise 3 rollouts at 59 (mean 36.4)

@@ -149,12 +149,15 @@ def test_env_action_conversion():
 
 
 @pytest.mark.parametrize(
-    "space", [spaces.MultiBinary(3), spaces.Tuple((spaces.Discrete(2),)), spaces.Text(4)]
+    "space", [spaces.MultiBinary([2, 2]), spaces.Tuple((spaces.Discrete(2),)), spaces.Text(4)]
 )
 def test_unsupported_action_spaces_raise_env_error_listing_supported(space):
     with pytest.raises(EnvError) as info:
         make_action_head(space, 4)
     msg = str(info.value)
+    if isinstance(space, spaces.MultiBinary):  # 1-D only, as MultiDiscrete and Box
+        assert str(space.shape) in msg and "1-D" in msg
+        return
     assert str(space) in msg and "Discrete" in msg and "MultiDiscrete" in msg and "Box" in msg
 
 

@@ -147,9 +147,7 @@ def test_ray_workers_must_split_n_envs(tmp_path, capsys):
                                              ("ppo", {"recurrent": True}, "recurrent")])
 def test_distributed_refuses_what_it_cannot_split(algo, sets, match):
     from rlplaybook.core.errors import ConfigError
-    from rlplaybook.distributed.rollouts import DistributedPPO
     from rlplaybook.experiment import run
 
-    spec = run.resolve(algo, "CartPole-v1", sets=sets)
-    with pytest.raises(ConfigError, match=match):
-        DistributedPPO(spec, workers=2, envs_per_worker=2)
+    with pytest.raises(ConfigError, match=match):  # in resolve: before Ray or a run dir exists
+        run.resolve(algo, "CartPole-v1", sets={**sets, "n_envs": 4, "ray_workers": 2})

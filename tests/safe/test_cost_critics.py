@@ -14,6 +14,7 @@ from rlplaybook.algos.sac import SAC, SACConfig
 from rlplaybook.core.agent import Transition
 from rlplaybook.core.config import apply_overrides, validate
 from rlplaybook.core.errors import ConfigError
+from rlplaybook.core.streams import learned_streams
 from rlplaybook.envs.hazard import PointHazardEnv
 from rlplaybook.experiment import run
 from rlplaybook.safe.lagrange import LagrangeMultiplier
@@ -62,7 +63,7 @@ def transition(rng, cost=None, terminated=True):
 def test_sac_cost_critic_regresses_replayed_costs_and_lambda_enters_the_actor_loss():
     torch.manual_seed(0)
     agent = sac(cost_critic=True)
-    assert agent.supports_cost and "cost_q" in agent.checkpointed
+    assert "cost" in learned_streams(agent) and "cost_q" in agent.checkpointed
     rng = np.random.default_rng(0)
     for _ in range(100):  # terminal one-step episodes of cost 1: y_C = c = 1
         agent.observe(transition(rng, cost=np.ones(2)))
@@ -99,7 +100,7 @@ def test_sac_cost_critic_bad_inputs_are_config_errors():
         run.resolve("sac", "rlplaybook/PointHazard-v0", sets={"cost_critic": True, "n_step": 3})
     with pytest.raises(ConfigError, match="cost_critic=true is supported by sac, not mbpo"):
         run.resolve("mbpo", "rlplaybook/PointHazard-v0", sets={"cost_critic": True})
-    assert sac().cost_q is None and not sac().supports_cost  # off by default
+    assert sac().cost_q is None and learned_streams(sac()) == {"reward"}  # off by default
 
 
 # ---- PPO's cost head through a run ---------------------------------------------------------

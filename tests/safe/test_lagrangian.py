@@ -14,9 +14,10 @@ from rlplaybook.core.agent import Transition
 from rlplaybook.core.errors import ConfigError, EnvError
 from rlplaybook.envs.hazard import HazardEnv
 from rlplaybook.experiment import run
+from rlplaybook.experiment.transitions import TransitionPipeline
 from rlplaybook.safe.costs import step_costs
 from rlplaybook.safe.lagrange import LagrangeMultiplier
-from rlplaybook.safe.wrapper import LagrangianAgent
+from rlplaybook.safe.wrapper import LagrangianTransform
 
 
 # ---- the multiplier ------------------------------------------------------------------------
@@ -97,7 +98,7 @@ def step(reward, cost, done):
 def test_wrapper_penalises_with_lambda_and_steps_it_from_finished_episodes():
     inner = Recorder()
     lam = LagrangeMultiplier(cost_limit=1.0, lr=0.5, init=0.2)
-    agent = LagrangianAgent(inner, lam, n_envs=2, episodes_per_update=2)
+    agent = TransitionPipeline(inner, [LagrangianTransform(lam, n_envs=2, episodes_per_update=2)])
     agent.observe(step([1.0, 1.0], [1.0, 0.0], [False, False]))
     np.testing.assert_allclose(inner.rewards[-1], [1.0 - 0.2, 1.0])
     agent.observe(step([0.0, 0.0], [2.0, 0.0], [True, False]))  # env 0: cost return 3
@@ -111,8 +112,8 @@ def test_wrapper_penalises_with_lambda_and_steps_it_from_finished_episodes():
     assert m["cost/rate"] == pytest.approx(4.0 / 6)
     assert m["lagrange/lambda"] == pytest.approx(0.7)
     state = agent.state_dict()
-    fresh = LagrangianAgent(Recorder(), LagrangeMultiplier(1.0, 0.5), 2, 2)
-    fresh.load_state_dict(state)
+    fresh = LagrangianTransform(LagrangeMultiplier(1.0, 0.5), 2, 2)
+    TransitionPipeline(Recorder(), [fresh]).load_state_dict(state)
     assert fresh.lam == pytest.approx(0.7)
 
 

@@ -12,7 +12,8 @@ from rlplaybook.core.agent import Transition
 from rlplaybook.core.errors import ConfigError, EnvError
 from rlplaybook.envs.gridworld import GridWorldEnv
 from rlplaybook.experiment import run
-from rlplaybook.shaping.extension import ShapedRewardAgent, ShapingConfig
+from rlplaybook.experiment.transitions import TransitionPipeline
+from rlplaybook.shaping.extension import ShapingConfig, ShapingTransform
 from rlplaybook.tabular.dp import value_iteration
 from rlplaybook.tabular.mdp import MDP
 
@@ -51,7 +52,7 @@ def step(obs, nxt, reward, terminated, truncated):
 def test_terminal_potential_is_zero_and_truncation_keeps_it():
     cfg = ShapingConfig(shaping="function", shaping_alpha=1.0, shaping_schedule="constant")
     inner = Recorder()
-    agent = ShapedRewardAgent(inner, potential_times(1.0), 0.9, cfg, total_steps=100)
+    agent = TransitionPipeline(inner, [ShapingTransform(potential_times(1.0), 0.9, cfg, total_steps=100)])
     # Phi(s) = s: envs 0/1/2 go 2 -> 5 (running), terminated, truncated
     agent.observe(step([2, 2, 2], [5, 5, 5], [1.0, 1.0, 1.0], [False, True, False], [False, False, True]))
     np.testing.assert_allclose(inner.rewards[-1], [1 + 0.9 * 5 - 2, 1 + 0 - 2, 1 + 0.9 * 5 - 2])
@@ -66,21 +67,22 @@ def test_terminal_potential_is_zero_and_truncation_keeps_it():
 def test_alpha_anneals_to_zero_and_the_true_reward_comes_back():
     cfg = ShapingConfig(shaping="function", shaping_alpha=1.0, shaping_anneal_fraction=0.5)
     inner = Recorder()
-    agent = ShapedRewardAgent(inner, potential_times(1.0), 1.0, cfg, total_steps=20)
+    stage = ShapingTransform(potential_times(1.0), 1.0, cfg, total_steps=20)
+    agent = TransitionPipeline(inner, [stage])
     for _ in range(10):
         agent.observe(step([1], [3], [0.5], [False], [False]))
     early = agent.update()["shaping/shaped_share"]
     assert early > 0.3  # steps 0-9: alpha 1 -> 0
     for _ in range(3000):
         agent.observe(step([1], [3], [0.5], [False], [False]))
-    assert agent.alpha == 0.0
+    assert stage.alpha == 0.0
     assert inner.rewards[-1][0] == pytest.approx(0.5)  # shaping has gone
     assert inner.rewards[0][0] == pytest.approx(0.5 + 0.9 * 3 - 1.0)  # a_1 = 0.9 on s', a_0 = 1 on s
     late = agent.update()["shaping/shaped_share"]
     assert late < 0.1 * early  # the share decays with the ~1000-step window
     state = agent.state_dict()
-    fresh = ShapedRewardAgent(Recorder(), potential_times(1.0), 1.0, cfg, total_steps=20)
-    fresh.load_state_dict(state)
+    fresh = ShapingTransform(potential_times(1.0), 1.0, cfg, total_steps=20)
+    TransitionPipeline(Recorder(), [fresh]).load_state_dict(state)
     assert fresh.steps == 3010 and fresh.alpha == 0.0  # a resumed run continues the schedule
 
 

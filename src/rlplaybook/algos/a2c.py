@@ -1,4 +1,5 @@
-"""Advantage actor-critic, synchronous (seed §"Actor-Critic").
+"""Advantage actor-critic, synchronous (A2C: the synchronous form of Mnih et al. 2016, A3C;
+docs/policy_gradients.md).
 
 Every n_steps (5 by default) in each env: one gradient step on
     -log pi(a|s) A_hat + c_v (V(s) - V_hat)^2 - c_e H(pi)
@@ -14,6 +15,7 @@ import torch
 
 from rlplaybook.algos.on_policy import OnPolicyAgent, OnPolicyConfig
 from rlplaybook.core.config import param
+from rlplaybook.core.returns import normalize_advantages
 
 
 @dataclass
@@ -40,10 +42,8 @@ class A2C(OnPolicyAgent):
         lr = self.scheduled_lr()
         ent_coef = self.scheduled_ent_coef()
         batch, dist, value = next(self.minibatch_views(c.n_steps * self.n_envs))
-        adv = batch.advantages
-        if c.normalize_advantages:
-            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        # policy gradient with advantage, seed §Actor-Critic
+        adv = normalize_advantages(batch.advantages) if c.normalize_advantages else batch.advantages
+        # the policy gradient with the advantage as its weight (Mnih et al. 2016, A3C)
         policy_loss = -(dist.log_prob(batch.actions) * adv).mean()
         value_loss = (value - batch.returns).pow(2).mean()
         entropy = dist.entropy().mean()

@@ -1,4 +1,4 @@
-"""Deep Q-networks and their family (seed §"Value-Based Methods", exploration cookbook).
+"""Deep Q-networks and their family (Mnih et al. 2015 and the variants below; docs/off_policy.md).
 
 1. Act epsilon-greedily (or Boltzmann, or by NoisyNet weights, or by the episode's
    bootstrap head) on Q(s, .); store (s, a, r, s', terminated) in replay.
@@ -29,6 +29,7 @@ from rlplaybook.algos.off_policy import (
     OffPolicyConfig,
     make_adam,
     polyak_update,
+    refuse_multibinary,
 )
 from rlplaybook.core.agent import Transition
 from rlplaybook.core.config import param
@@ -56,19 +57,20 @@ class DQNConfig(OffPolicyConfig):
     double_q: bool = param(True, "Double DQN: online net picks a', target net evaluates it")
     dueling: bool = param(False, "dueling heads Q = V + A - mean(A)")
     noisy: bool = param(False, "NoisyNet heads (factorised Gaussian weight noise)")
-    noisy_sigma0: float = param(0.4, "NoisyNet initial sigma0 (seed: 0.4)", min=0.0)
-    bootstrap_heads: int = param(1, "Bootstrapped DQN heads K (1: off; seed: 5-10)", min=1)
-    bootstrap_mask_p: float = param(0.8, "probability a transition trains each head (seed: 0.8)",
+    noisy_sigma0: float = param(0.4, "NoisyNet initial sigma0 (suggested: 0.4, Fortunato et al. 2018)",
+                                min=0.0)
+    bootstrap_heads: int = param(1, "Bootstrapped DQN heads K (1: off; suggested: 5-10)", min=1)
+    bootstrap_mask_p: float = param(0.8, "probability a transition trains each head (suggested: 0.8)",
                                     min=0.0, max=1.0, min_exclusive=True)
     exploration: Literal["epsilon_greedy", "boltzmann", "greedy"] = param(
         "epsilon_greedy", "action selection while training (greedy: NoisyNets / bootstrap heads alone)")
     exploration_fraction: float = param(0.5, "share of the run over which epsilon / tau anneal",
                                         min=0.0, max=1.0)
-    epsilon_start: float = param(0.3, "initial epsilon (seed: 0.3)", min=0.0, max=1.0)
-    epsilon_end: float = param(0.05, "final epsilon (seed: 0.05)", min=0.0, max=1.0)
-    temperature_start: float = param(1.0, "initial Boltzmann temperature (seed: 1.0)", min=0.0,
+    epsilon_start: float = param(0.3, "initial epsilon (suggested: 0.3)", min=0.0, max=1.0)
+    epsilon_end: float = param(0.05, "final epsilon (suggested: 0.05)", min=0.0, max=1.0)
+    temperature_start: float = param(1.0, "initial Boltzmann temperature (suggested: 1.0)", min=0.0,
                                      min_exclusive=True)
-    temperature_end: float = param(0.1, "final Boltzmann temperature (seed: 0.1)", min=0.0,
+    temperature_end: float = param(0.1, "final Boltzmann temperature (suggested: 0.1)", min=0.0,
                                    min_exclusive=True)
 
 
@@ -85,6 +87,7 @@ class DQN(OffPolicyAgent):
 
     @classmethod
     def check_spaces(cls, obs_space, action_space) -> None:
+        refuse_multibinary(cls.name, action_space)
         if not isinstance(action_space, spaces.Discrete):
             raise EnvError(f"dqn needs a Discrete action space, got {action_space}")
         make_encoder(obs_space, (8,))  # raises EnvError naming an unsupported obs space
@@ -140,7 +143,7 @@ class DQN(OffPolicyAgent):
             self.q_net.reset_noise()  # fresh weight noise for every acting step
         q_all = self.q_values(obs, noise=True)
         q = q_all[:, 0] if self.n_heads == 1 else q_all[np.arange(len(q_all)), self.active_head]
-        if c.exploration == "boltzmann":  # pi(a|s) ∝ exp(Q(s,a) / tau), seed §Exploration
+        if c.exploration == "boltzmann":  # pi(a|s) ∝ exp(Q(s,a) / tau), Boltzmann exploration
             gumbel = -np.log(-np.log(self.rng.random(q.shape)))
             actions = (q / self.exploration_value() + gumbel).argmax(1)
         else:
@@ -185,7 +188,7 @@ class DQN(OffPolicyAgent):
                 next_q = next_target.gather(2, best).squeeze(2)
             else:
                 next_q = next_target.max(2).values
-            # n-step TD target y = G + gamma^n (1 - terminated) Q_target(s', a'), seed §DQN
+            # n-step TD target y = G + gamma^n (1 - terminated) Q_target(s', a') (Mnih et al. 2015)
             target = batch.rewards.unsqueeze(1) + batch.discounts.unsqueeze(1) * next_q
         td_error = q - target
         per_sample = F.smooth_l1_loss(q, target, reduction="none")  # Huber

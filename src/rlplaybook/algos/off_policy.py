@@ -20,7 +20,7 @@ from gymnasium import spaces
 from rlplaybook.buffers.her import HerReplayBuffer, check_goal_space, sparse_goal_reward
 from rlplaybook.buffers.prioritized import PrioritizedReplayBuffer
 from rlplaybook.buffers.replay import ReplayBatch, ReplayBuffer
-from rlplaybook.core.agent import Transition
+from rlplaybook.core.agent import AgentBase, Transition
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError, EnvError
 from rlplaybook.core.schedules import anneal
@@ -77,25 +77,20 @@ def index_obs(obs, index):
     return {k: v[index] for k, v in obs.items()} if isinstance(obs, dict) else obs[index]
 
 
-class UnitBox:
-    """Maps actions between the env's Box and the unit box [-1, 1]^d that actors, critics and
-    the replay work in (so critic inputs and target noise are scale-free)."""
+# the algorithms with a MultiBinary (Bernoulli) policy head, named when others refuse one
+MULTIBINARY_ALGOS = ("ppo", "a2c", "reinforce")
 
-    def __init__(self, space: spaces.Box) -> None:
-        low, high = space.low.astype(np.float64), space.high.astype(np.float64)
-        self.center = ((high + low) / 2).astype(np.float32)
-        self.scale = ((high - low) / 2).astype(np.float32)
-        self.low, self.high = space.low, space.high
 
-    def to_env(self, unit: np.ndarray) -> np.ndarray:
-        return np.clip(self.center + self.scale * unit, self.low, self.high).astype(np.float32)
-
-    def to_unit(self, action: np.ndarray) -> np.ndarray:
-        return np.clip((np.asarray(action, dtype=np.float32) - self.center) / self.scale, -1.0, 1.0)
+def refuse_multibinary(algo: str, action_space: spaces.Space) -> None:
+    """EnvError naming the space and who accepts it, when `action_space` is MultiBinary."""
+    if isinstance(action_space, spaces.MultiBinary):
+        raise EnvError(f"{algo} does not support MultiBinary action spaces (got {action_space}); "
+                       f"MultiBinary actions are supported by {', '.join(MULTIBINARY_ALGOS)}")
 
 
 def check_continuous(algo: str, obs_space: spaces.Space, action_space: spaces.Space) -> None:
     """Box actions with finite bounds; vector (or Dict of vector) observations."""
+    refuse_multibinary(algo, action_space)
     if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 1:
         raise EnvError(f"{algo} needs a 1-D Box action space, got {action_space}")
     if not (np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all()):
@@ -109,8 +104,8 @@ def check_continuous(algo: str, obs_space: spaces.Space, action_space: spaces.Sp
 
 class ValueReturnTracker:
     """The agent's value estimate at each episode's first state next to the discounted return
-    the episode then earned (seed §Diagnostics, DQN/TD3: "Q-values should bracket returns;
-    large positive bias => overestimation")."""
+    the episode then earned: Q-values should bracket returns, and a large positive gap is
+    over-estimation (van Hasselt et al. 2016; Fujimoto et al. 2018; docs/off_policy.md)."""
 
     def __init__(self, n_envs: int, gamma: float, window: int = 20) -> None:
         self.gamma = gamma
@@ -158,7 +153,7 @@ class ValueReturnTracker:
 
 
 # ---- the shared agent --------------------------------------------------------------------
-class OffPolicyAgent:
+class OffPolicyAgent(AgentBase):
     Config: Any = OffPolicyConfig
     trainer_defaults: dict[str, Any] = {"n_envs": 1}
     per_episode_logging = False
@@ -287,15 +282,14 @@ class OffPolicyAgent:
             self.buffer.update_priorities(batch.slots, td_errors.detach().abs().numpy())
 
     def step_optimizer(self, optimizer: FlatAdam, loss: torch.Tensor) -> None:
-        optimizer.zero_grad()
-        loss.backward()
-        # one norm over the flat grad: a NaN/inf step is skipped and counted, not applied
-        if not bool(torch.isfinite(torch.linalg.vector_norm(optimizer.flat.grad))):
-            self.nan_count += 1
-            return
-        if self.config.max_grad_norm > 0:
-            optimizer.clip_grad_norm(self.config.max_grad_norm)
-        optimizer.step()
+        if not optimizer.step_if_finite(loss, self.config.max_grad_norm):
+            self.nan_count += 1  # a NaN/inf gradient: skipped and counted, not applied
+
+    def optimizers(self) -> dict[str, FlatAdam | torch.optim.Optimizer]:
+        """The checkpointed optimizers (each subclass lists its own there; MBPO's model
+        optimizer and SAC's cost critic's included)."""
+        return {name: getattr(self, name) for name in self.checkpointed
+                if isinstance(getattr(self, name), (FlatAdam, torch.optim.Optimizer))}
 
     def flush_metrics(self) -> dict[str, float]:
         metrics: dict[str, float] = {}

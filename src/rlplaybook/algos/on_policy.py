@@ -15,7 +15,7 @@ import torch
 from gymnasium import spaces
 
 from rlplaybook.buffers.rollout import RolloutBuffer, explained_variance
-from rlplaybook.core.agent import Transition
+from rlplaybook.core.agent import AgentBase, Transition
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError
 from rlplaybook.core.running_stats import ReturnNormalizer, RunningMeanStd
@@ -49,7 +49,7 @@ class OnPolicyConfig:
     clip_obs: float = param(10.0, "clip normalized observations to +-this", min=0.0, min_exclusive=True)
 
 
-class OnPolicyAgent:
+class OnPolicyAgent(AgentBase):
     Config: Any = OnPolicyConfig
     trainer_defaults: dict[str, Any] = {"n_envs": 8}
     per_episode_logging = False
@@ -90,7 +90,7 @@ class OnPolicyAgent:
         self.nan_streak = 0  # updates in a row that skipped one
         self._pending: tuple[Any, Any] | None = None
         self._last_next_obs: Any = None
-        # training acts use this perturbed copy of `net` when set (explore.param_noise)
+        # training acts use this copy of `net` when set (set_behaviour_policy)
         self.behaviour_net: ActorCritic | None = None
 
     @classmethod
@@ -104,6 +104,35 @@ class OnPolicyAgent:
     def make_optimizer(self) -> torch.optim.Optimizer:
         # fused: one kernel for all parameters; per-op overhead dominates with nets this small
         return torch.optim.Adam(self.net.parameters(), lr=self.config.lr, eps=1e-5, fused=True)
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"optimizer": self.optimizer}
+
+    # ---- behaviour policy (core.agent.BehaviourPolicyAgent: exploration noise) --------
+    # Acting with another policy than `net` needs a loss that corrects for it: PPO's ratio
+    # against the stored log-probs does; A2C's and REINFORCE's plain gradients do not.
+    corrects_behaviour_policy = False
+
+    def set_behaviour_policy(self, policy: ActorCritic | None) -> None:
+        """Training acts use `policy` (a perturbed copy of `net`; None: `net` again);
+        evaluation acts always use `net`."""
+        if policy is not None and (not self.corrects_behaviour_policy or self.recurrent):
+            raise ConfigError(f"{self.name}{' with recurrent=true' if self.recurrent else ''} cannot "
+                              f"learn from a behaviour policy's actions (exploration noise such as "
+                              f"param_noise=true): its loss does not correct for them (allowed: ppo "
+                              f"with recurrent=false)")
+        self.behaviour_net = policy
+
+    def rollout_observations(self):
+        """The rollout about to be learned from (a full buffer): its observations as the
+        policy saw them, [n_steps * n_envs, ...]; None while it is being collected."""
+        buffer = self.buffer
+        if buffer is None or not buffer.full:
+            return None
+        n = buffer.n_steps * buffer.n_envs
+        if isinstance(buffer.obs, dict):
+            return {k: v.reshape(n, *v.shape[2:]) for k, v in buffer.obs.items()}
+        return buffer.obs.reshape(n, *buffer.obs.shape[2:])
 
     # ---- acting ---------------------------------------------------------------------
     def normalize(self, obs, update: bool):
@@ -121,22 +150,38 @@ class OnPolicyAgent:
     def act(self, obs, deterministic: bool = False, episode_starts=None) -> np.ndarray:
         """Training acts update the normalizer and the GRU state; evaluation acts
         (deterministic) use their own state, reset where `episode_starts` says so."""
-        obs_in = self.normalize(obs, update=not deterministic)
-        mask = self.action_mask(obs, from_info=not deterministic)  # eval infos are not seen
+        if deterministic:
+            return self._evaluation_act(obs, episode_starts, rng=None)
+        obs_in = self.normalize(obs, update=True)
+        mask = self.action_mask(obs, from_info=True)
         if not self.recurrent:
-            net = self.net if deterministic or self.behaviour_net is None else self.behaviour_net
-            result = net.act(obs_in, mask, deterministic)
-        elif deterministic:
+            net = self.net if self.behaviour_net is None else self.behaviour_net
+            result = net.act(obs_in, mask, False)
+        else:
+            result = self.net.act(obs_in, mask, False, self._state, self._starts)
+        self._pending = (obs_in, result, mask)
+        return self.net.env_action(result.actions)
+
+    def act_sampled(self, obs, rng: np.random.Generator, episode_starts=None) -> np.ndarray:
+        """Evaluation acts drawn from pi(a|s) with the caller's generator (eval_deterministic=
+        false): like a greedy evaluation act, it moves no training state (normalizer, pending
+        transition, GRU state, acting or torch RNG), so evaluating cannot change training."""
+        return self._evaluation_act(obs, episode_starts, rng)
+
+    def _evaluation_act(self, obs, episode_starts, rng: np.random.Generator | None) -> np.ndarray:
+        """Greedy (rng None) or sampled with `rng`; only the evaluation GRU state changes."""
+        obs_in = self.normalize(obs, update=False)
+        mask = self.action_mask(obs, from_info=False)  # eval infos are not seen
+        deterministic = rng is None
+        if not self.recurrent:
+            result = self.net.act(obs_in, mask, deterministic, rng=rng)
+        else:
             n = len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
             if self._eval_state is None or len(self._eval_state) != n:
                 self._eval_state = self.net.initial_state(n)
             starts = np.ones(n) if episode_starts is None else np.asarray(episode_starts)
-            result = self.net.act(obs_in, mask, True, self._eval_state, starts)
+            result = self.net.act(obs_in, mask, deterministic, self._eval_state, starts, rng=rng)
             self._eval_state = result.state
-        else:
-            result = self.net.act(obs_in, mask, False, self._state, self._starts)
-        if not deterministic:
-            self._pending = (obs_in, result, mask)
         return self.net.env_action(result.actions)
 
     @torch.no_grad()
@@ -169,6 +214,22 @@ class OnPolicyAgent:
         self._starts = tr.done.astype(np.float32)
         info_mask = tr.infos.get("action_mask") if isinstance(tr.infos, dict) else None
         self._info_mask = None if info_mask is None else np.asarray(info_mask, dtype=bool)
+
+    # ---- a rollout collected elsewhere (Ray env runners, distributed/rollouts.py) -------
+    def take_rollout(self) -> dict[str, Any]:
+        """The full buffer's rows and the observation after its last step, as plain arrays;
+        the buffer is then emptied (a runner's side of `observe_rollout`)."""
+        rollout = {"rows": self.buffer.rows(), "next_obs": self._last_next_obs}
+        self.buffer.reset()
+        return rollout
+
+    def observe_rollout(self, rollout: dict[str, Any]) -> None:
+        """In place of n_steps `observe` calls: rollouts acted with this agent's weights, their
+        envs side by side (`take_rollout` of each runner, concatenated along the env axis);
+        `update()` then learns from them exactly as from its own."""
+        self.buffer.load_rows(rollout["rows"])
+        self._last_next_obs = rollout["next_obs"]
+        self.steps += self.buffer.n_steps * self.n_envs
 
     # ---- learning -------------------------------------------------------------------
     def update(self) -> dict[str, float] | None:

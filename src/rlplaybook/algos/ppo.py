@@ -1,4 +1,4 @@
-"""Proximal Policy Optimisation with GAE (seed §"PPO: stable actor-critic updates").
+"""Proximal Policy Optimisation with GAE (Schulman et al. 2017, 2016; docs/policy_gradients.md).
 
 1. Run the policy for n_steps in each of n_envs envs (the Trainer's loop; `OnPolicyAgent`
    stores obs, actions, rewards, V(s) and log pi_old(a|s)).
@@ -31,7 +31,9 @@ from rlplaybook.algos.on_policy import OnPolicyAgent, OnPolicyConfig
 from rlplaybook.buffers.rollout import _flat
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError
+from rlplaybook.core.returns import normalize_advantages
 from rlplaybook.core.schedules import anneal
+from rlplaybook.core.streams import missing_stream
 from rlplaybook.nets.mlp import VALUE_GAIN, orthogonal_init
 
 
@@ -66,17 +68,11 @@ class PPO(OnPolicyAgent):
     name = "ppo"
     Config = PPOConfig
     probe_settings = {**OnPolicyAgent.probe_settings, "batch_size": 64, "n_epochs": 4}
+    corrects_behaviour_policy = True  # the ratio compares with the log-probs of whoever acted
 
-    @classmethod
-    def check_run(cls, spec: Any) -> None:
-        """Extra streams need the extension that feeds them (checked before anything is written)."""
-        bonus, constraint = spec.sections.get("bonus"), spec.sections.get("constraint")
-        if spec.agent.int_value_head and getattr(bonus, "bonus", "none") == "none":
-            raise ConfigError("int_value_head=true needs an intrinsic bonus (allowed: bonus=rnd, icm, "
-                              "count, simhash, pseudocount)")
-        if spec.agent.cost_critic and getattr(constraint, "cost_limit", None) is None:
-            raise ConfigError("cost_critic=true needs a cost limit (set cost_limit=D on an env "
-                              "reporting info['cost'])")
+    # reward streams it can learn (core/streams.py): int_value_head and cost_critic switch the
+    # extra ones on; resolve checks an extension produces them (experiment/transitions.py)
+    reward_streams = frozenset({"reward", "reward_int", "cost"})
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
@@ -85,7 +81,6 @@ class PPO(OnPolicyAgent):
         c = self.config
         # extra reward streams, each with a value head on the critic trunk (module docstring)
         self.streams = (("int",) if c.int_value_head else ()) + (("cost",) if c.cost_critic else ())
-        self.supports_intrinsic, self.supports_cost = c.int_value_head, c.cost_critic
         self.multiplier: Any = None  # the constraint's LagrangeMultiplier (bind_cost_multiplier)
         self.stream_heads = None
         if self.streams:
@@ -121,11 +116,8 @@ class PPO(OnPolicyAgent):
     @staticmethod
     def stream_reward(name: str, tr) -> np.ndarray:
         value = tr.reward_int if name == "int" else tr.cost
-        if value is None:
-            need = ("int_value_head=true needs an intrinsic bonus (allowed: bonus=rnd, icm, count, simhash, "
-                    "pseudocount)" if name == "int" else
-                    "cost_critic=true needs a cost limit (set cost_limit=D on an env reporting info['cost'])")
-            raise ConfigError(need)
+        if value is None:  # built without resolve's check_streams (a Python caller)
+            raise ConfigError(missing_stream("reward_int" if name == "int" else "cost"))
         return np.asarray(value, dtype=np.float32)
 
     def combine_advantages(self) -> None:
@@ -176,7 +168,7 @@ class PPO(OnPolicyAgent):
         for _ in range(c.n_epochs):
             epoch_start = len(records)
             for mb, dist, value in self.minibatch_views(c.batch_size):
-                adv = normalized(mb.advantages) if c.normalize_advantages else mb.advantages
+                adv = normalize_advantages(mb.advantages) if c.normalize_advantages else mb.advantages
                 terms = ppo_loss(dist.log_prob(mb.actions) - mb.old_log_probs, adv, value, mb.old_values,
                                  mb.returns, dist.entropy(), clip, c.clip_value, c.vf_coef, ent_coef)
                 loss = terms.loss
@@ -273,11 +265,6 @@ def ppo_loss(log_ratio: Tensor, advantages: Tensor, value: Tensor, old_value: Te
         clipped_value_error = old_value + (value - old_value).clamp(-clip_value, clip_value) - returns
     return PPOLoss(log_ratio, ratio * advantages, ratio.clamp(1.0 - clip, 1.0 + clip) * advantages,
                    value - returns, clipped_value_error, entropy, vf_coef, ent_coef)
-
-
-def normalized(advantages: Tensor) -> Tensor:
-    """Per-minibatch advantage normalisation (parameter-free: no gradient flows through it)."""
-    return (advantages - advantages.mean()) / (advantages.std() + 1e-8)
 
 
 def loss_metrics(records: list[PPOLoss], clip: float, entropy: Tensor | None = None) -> dict[str, float]:

@@ -31,9 +31,10 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from rlplaybook.algos.ppo import PPOLoss, epoch_kl, loss_metrics, normalized, ppo_loss
+from rlplaybook.algos.ppo import PPOLoss, epoch_kl, loss_metrics, ppo_loss
 from rlplaybook.buffers.rollout import RolloutBatch
 from rlplaybook.core.errors import ConfigError
+from rlplaybook.core.returns import normalize_advantages
 from rlplaybook.nets.distributions import Categorical, DiagGaussian
 from rlplaybook.nets.fast_act import plain_mlp_unsupported
 from rlplaybook.nets.flat import FlatAdam, FlatParameters
@@ -278,7 +279,7 @@ class FastPPOUpdate:
 
     # ---- one minibatch ------------------------------------------------------------------
     def prepare(self, mb: RolloutBatch, masked: bool) -> Batch:
-        adv = normalized(mb.advantages) if self.agent.config.normalize_advantages else mb.advantages
+        adv = normalize_advantages(mb.advantages) if self.agent.config.normalize_advantages else mb.advantages
         index = onehot = None
         if self.categorical:
             index = mb.actions[:, None]

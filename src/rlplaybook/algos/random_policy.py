@@ -6,8 +6,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
-from rlplaybook.core.agent import Transition
+from rlplaybook.core.agent import AgentBase, Transition
 
 
 @dataclass
@@ -15,7 +16,7 @@ class RandomConfig:
     """No fields: the random policy learns nothing."""
 
 
-class RandomPolicy:
+class RandomPolicy(AgentBase):
     name = "random"
     Config = RandomConfig
     trainer_defaults: dict[str, Any] = {"total_steps": 10_000}
@@ -41,7 +42,17 @@ class RandomPolicy:
         return None
 
     def state_dict(self) -> dict[str, Any]:
-        return {}
+        """The sampling generators (the space's and its subspaces'), so a resume goes on with
+        the same actions."""
+        return {"rng": [s.np_random.bit_generator.state for s in _spaces_in(self.action_space)]}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        pass
+        for space, rng in zip(_spaces_in(self.action_space), state.get("rng", ())):
+            space.np_random.bit_generator.state = rng
+
+
+def _spaces_in(space: spaces.Space) -> list[spaces.Space]:
+    """`space` and, for Dict and Tuple spaces, every subspace: each samples with its own generator."""
+    subspaces = space.spaces.values() if isinstance(space, spaces.Dict) else (
+        space.spaces if isinstance(space, spaces.Tuple) else ())
+    return [space, *(s for sub in subspaces for s in _spaces_in(sub))]

@@ -1,5 +1,5 @@
-"""REINFORCE: Monte-Carlo policy gradient, optionally with a learned baseline
-(seed §"REINFORCE (Monte-Carlo policy gradient)").
+"""REINFORCE: Monte-Carlo policy gradient, optionally with a learned baseline (Williams
+1992; Sutton & Barto 2018, section 13.4; docs/policy_gradients.md).
 
 1. Collect complete episodes with the current policy pi_theta.
 2. Returns-to-go G_t (plus gamma^(T-t) V(s_T) where a time limit cut the episode and a
@@ -8,7 +8,9 @@
    regresses on G_t.
 
 Strictly on-policy: an episode that began before the last update was sampled partly by an
-older policy, so it is dropped rather than used with the wrong likelihoods.
+older policy, so it is dropped rather than used with the wrong likelihoods. With
+`normalize_reward` the returns are computed from rewards scaled by the std of the
+discounted return, as the other on-policy learners do.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from rlplaybook.buffers.rollout import explained_variance
 from rlplaybook.core.agent import Transition
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError
-from rlplaybook.core.returns import reward_to_go
+from rlplaybook.core.returns import normalize_advantages, reward_to_go
 
 
 @dataclass
@@ -58,9 +60,10 @@ class REINFORCE(OnPolicyAgent):
     def observe(self, tr: Transition) -> None:
         obs_in, result, _mask = self._pending
         self.steps += self.n_envs
+        reward = tr.reward if self.reward_norm is None else self.reward_norm(tr.reward, tr.done)
         for i in range(self.n_envs):
             self._episodes[i].append((obs_in[i], result.actions[i]))
-            self._rewards[i].append(float(tr.reward[i]))
+            self._rewards[i].append(float(reward[i]))
         self._after_step(tr, result)
         for i in np.flatnonzero(tr.done):
             if self._started_at[i] == self.updates:  # collected by the current policy only
@@ -93,7 +96,7 @@ class REINFORCE(OnPolicyAgent):
         dist, value = self.net.dist_and_value(obs)
         adv = returns - value.detach() if c.baseline else returns
         if c.normalize_advantages and adv.numel() > 1:
-            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            adv = normalize_advantages(adv)
         policy_loss = -(dist.log_prob(actions) * adv).mean()
         value_loss = (value - returns).pow(2).mean() if c.baseline else torch.zeros(())
         entropy = dist.entropy().mean()
@@ -110,3 +113,33 @@ class REINFORCE(OnPolicyAgent):
             "optim/grad_norm": grad_norm,
             "optim/lr_policy": lr,
         }
+
+    # ---- persistence ----------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """The shared state plus the episode store: each env's running episode (observations
+        as the policy saw them, actions, rewards, the update it began under) and the finished
+        episodes waiting for the next update, so a checkpoint taken mid-episode resumes exactly."""
+        def stacked(rows: list) -> np.ndarray:
+            return np.stack(rows) if rows else np.zeros(0)
+
+        return {
+            **super().state_dict(),
+            "episodes": {
+                "obs": [stacked([o for o, _ in ep]) for ep in self._episodes],
+                "actions": [stacked([a for _, a in ep]) for ep in self._episodes],
+                "rewards": [np.asarray(r, dtype=np.float64) for r in self._rewards],
+                "started_at": self._started_at.copy(),
+                "batch": [list(episode) for episode in self._batch],
+            },
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        store = state.get("episodes")
+        if store is None:  # a checkpoint from before the store was saved: start afresh
+            return
+        self._episodes = [list(zip(np.asarray(obs), np.asarray(actions)))
+                          for obs, actions in zip(store["obs"], store["actions"])]
+        self._rewards = [np.asarray(r, dtype=np.float64).tolist() for r in store["rewards"]]
+        self._started_at = np.asarray(store["started_at"], dtype=np.int64).copy()
+        self._batch = [tuple(np.asarray(x) for x in episode) for episode in store["batch"]]

@@ -1,5 +1,5 @@
-"""Soft Actor-Critic with learned temperature (seed §"Entropy-Regularised RL", "SAC with
-learned temperature" recipe; Haarnoja et al. 2018).
+"""Soft Actor-Critic with learned temperature (Haarnoja et al. 2018, "Soft Actor-Critic
+Algorithms and Applications"; docs/off_policy.md).
 
 Per gradient step, on a replay batch:
 1. Critics: minimise (Q_i(s, a) - y)^2, i = 1, 2, with the soft Bellman target
@@ -7,7 +7,7 @@ Per gradient step, on a replay batch:
 2. Actor: minimise E[alpha log pi(a|s) - min_j Q_j(s, a)], a = tanh-Gaussian rsample (the KL
    to the Boltzmann policy ∝ exp(Q / alpha))
 3. Temperature: minimise L(alpha) = E[-alpha (log pi(a|s) + H_target)], H_target = -|A|,
-   alpha clamped to [alpha_min, alpha_max] (seed cookbook: "clamp alpha")
+   alpha clamped to [alpha_min, alpha_max] (so it can neither vanish nor explode)
 4. Polyak-average the target critics with rate tau.
 
 SAC-Lagrangian (cost_critic=true, with the constraint's cost_limit): one more critic, a single
@@ -33,13 +33,14 @@ from rlplaybook.algos.off_policy import (
     FlatParameters,
     OffPolicyAgent,
     OffPolicyConfig,
-    UnitBox,
     check_continuous,
     make_adam,
     polyak_update,
 )
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError
+from rlplaybook.core.spaces import UnitBox
+from rlplaybook.core.streams import check_learnable, missing_stream
 from rlplaybook.nets.q_networks import SquashedGaussianActor, TwinQ
 
 
@@ -79,6 +80,8 @@ class SAC(OffPolicyAgent):
     trainer_defaults: dict[str, Any] = {"n_envs": 1, "total_steps": 100_000}
     checkpointed = ("actor", "critic", "critic_target", "temperature",
                     "actor_optimizer", "critic_optimizer", "alpha_optimizer")
+    # reward streams it can learn (core/streams.py): cost_critic switches the cost one on
+    reward_streams = frozenset({"reward", "cost"})
     # alpha starts small so the entropy bonus in the soft values (gamma alpha H at TwoStep's
     # first state) stays inside the value probes' tolerance
     probe_settings: dict[str, Any] = {
@@ -90,19 +93,9 @@ class SAC(OffPolicyAgent):
     def check_spaces(cls, obs_space, action_space) -> None:
         check_continuous("sac", obs_space, action_space)
 
-    @classmethod
-    def check_run(cls, spec: Any) -> None:
-        """The cost critic needs the constraint extension (checked before anything is written)."""
-        if spec.agent.cost_critic and cls.name != "sac":
-            raise ConfigError(f"cost_critic=true is supported by sac, not {cls.name}")
-        if spec.agent.cost_critic and getattr(spec.sections.get("constraint"), "cost_limit", None) is None:
-            raise ConfigError("cost_critic=true needs a cost limit (set cost_limit=D on an env "
-                              "reporting info['cost'])")
-
     def __init__(self, config: SACConfig, obs_space, action_space, n_envs: int, seed: int,
                  total_steps: int = 0) -> None:
-        if config.cost_critic and self.name != "sac":
-            raise ConfigError(f"cost_critic=true is supported by sac, not {self.name}")
+        check_learnable(type(self), config)  # a subclass without the cost critic (resolve checks it too)
         extras = {"cost": ((), np.float32)} if config.cost_critic else None  # c_t per transition
         super().__init__(config, obs_space, action_space, n_envs, seed, total_steps, extras=extras)
         self.box = UnitBox(action_space)
@@ -121,7 +114,6 @@ class SAC(OffPolicyAgent):
         self.critic_optimizer = make_adam(self.critic, lr=config.lr)
         self.alpha_optimizer = make_adam(self.temperature, lr=config.lr)
         self.critic_target_params = FlatParameters(self.critic_target)
-        self.supports_cost = config.cost_critic
         self.multiplier: Any = None  # the constraint's LagrangeMultiplier (bind_cost_multiplier)
         self.cost_q = None
         if config.cost_critic:
@@ -140,9 +132,8 @@ class SAC(OffPolicyAgent):
     def transition_extras(self, tr) -> dict[str, np.ndarray] | None:
         if self.cost_q is None:
             return super().transition_extras(tr)
-        if tr.cost is None:
-            raise ConfigError("cost_critic=true needs a cost limit (set cost_limit=D on an env reporting "
-                              "info['cost'])")
+        if tr.cost is None:  # built without resolve's check_streams (a Python caller)
+            raise ConfigError(missing_stream("cost"))
         return {"cost": tr.cost}
 
     # ---- acting ---------------------------------------------------------------------
@@ -168,7 +159,7 @@ class SAC(OffPolicyAgent):
         with torch.no_grad():
             next_action, next_log_prob = self.actor(batch.next_obs).rsample_with_log_prob()
             next_q = self.critic_target(batch.next_obs, next_action).min(0).values
-            # soft Bellman target, seed §SAC: V(s') = E[Q(s', a') - alpha log pi(a'|s')]
+            # soft Bellman target (Haarnoja et al. 2018): V(s') = E[Q(s', a') - alpha log pi(a'|s')]
             target = batch.rewards + batch.discounts * (next_q - alpha * next_log_prob)
         q = self.critic(batch.obs, batch.actions)  # [2, B], both critics in one pass
         td_error = q - target
@@ -188,7 +179,7 @@ class SAC(OffPolicyAgent):
         self.critic.requires_grad_(False)  # the actor loss only moves the actor
         q_pi = self.critic(batch.obs, action).min(0).values
         self.critic.requires_grad_(True)
-        actor_loss = (alpha * log_prob - q_pi).mean()  # KL to exp(Q / alpha), seed §SAC
+        actor_loss = (alpha * log_prob - q_pi).mean()  # KL to exp(Q / alpha) (Haarnoja et al. 2018)
         if self.cost_q is not None:  # SAC-Lagrangian: + lambda Q_C(s, a)
             lam = 0.0 if self.multiplier is None else float(self.multiplier.value)
             self.cost_q.requires_grad_(False)
@@ -197,7 +188,7 @@ class SAC(OffPolicyAgent):
             actor_loss = actor_loss + lam * qc_pi.mean()
         self.step_optimizer(self.actor_optimizer, actor_loss)
 
-        if c.learn_alpha:  # L(alpha) = E[-alpha (log pi + H_target)], seed §SAC
+        if c.learn_alpha:  # L(alpha) = E[-alpha (log pi + H_target)] (Haarnoja et al. 2018)
             alpha_loss = -(self.log_alpha.exp() * (log_prob.detach() + self.target_entropy)).mean()
             self.step_optimizer(self.alpha_optimizer, alpha_loss)
             with torch.no_grad():

@@ -22,12 +22,12 @@ from rlplaybook.algos.off_policy import (
     FlatParameters,
     OffPolicyAgent,
     OffPolicyConfig,
-    UnitBox,
     check_continuous,
     make_adam,
     polyak_update,
 )
 from rlplaybook.core.config import param
+from rlplaybook.core.spaces import UnitBox
 from rlplaybook.nets.q_networks import DeterministicActor, TwinQ
 
 

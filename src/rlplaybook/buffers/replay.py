@@ -197,7 +197,7 @@ class ReplayBuffer:
             "actions": self._actions[slots],
             "extras": {k: v[slots] for k, v in self._extras.items()},
         }
-        if self.n_step == 1:  # one-step TD target, seed §DQN: r + gamma (1 - terminated) V(s')
+        if self.n_step == 1:  # one-step TD target r + gamma (1 - terminated) V(s')
             data["rewards"] = self._rewards[slots]
             data["discounts"] = self.gamma * (1.0 - self._terminated[slots])
             data["next_obs"] = gather(self._next_obs, slots)

@@ -56,7 +56,7 @@ def _alloc_actions(space: spaces.Space, lead: tuple[int, int]) -> np.ndarray:
         return np.zeros(lead, dtype=np.int64)
     if isinstance(space, spaces.MultiDiscrete):
         return np.zeros(lead + tuple(space.shape), dtype=np.int64)
-    if isinstance(space, spaces.Box):
+    if isinstance(space, (spaces.Box, spaces.MultiBinary)):  # bits as the Bernoulli's 0./1.
         return np.zeros(lead + tuple(space.shape), dtype=np.float32)
     raise EnvError(f"RolloutBuffer cannot store action space {space}")
 
@@ -168,6 +168,36 @@ class RolloutBuffer:
     def full(self) -> bool:
         return self.pos == self.n_steps
 
+    # what a rollout collected elsewhere (a Ray env runner) carries: the rows `add` writes
+    ROW_FIELDS = ("obs", "actions", "rewards", "terminated", "truncated", "values", "log_probs",
+                  "truncation_values", "action_masks")
+
+    def rows(self) -> dict[str, Any]:
+        """Copies of a full rollout's per-step rows ([T, N, ...]; obs a dict for Dict obs)."""
+        if not self.full:
+            raise RuntimeError(f"RolloutBuffer holds {self.pos} of {self.n_steps} steps")
+        out = {}
+        for name in self.ROW_FIELDS:
+            value = getattr(self, name)
+            out[name] = (None if value is None else
+                         {k: v.copy() for k, v in value.items()} if isinstance(value, dict) else value.copy())
+        return out
+
+    def load_rows(self, rows: dict[str, Any]) -> None:
+        """Fill the buffer with a whole rollout (`rows()` of buffers whose envs, side by side
+        along axis 1, are this buffer's), as `n_steps` calls to `add` would."""
+        for name in self.ROW_FIELDS:
+            store, value = getattr(self, name), rows[name]
+            if store is None or value is None:
+                continue
+            if isinstance(store, dict):
+                for key, part in store.items():
+                    part[:] = value[key]
+            else:
+                store[:] = value
+        self.pos = self.n_steps
+        self.ready = False
+
     def reset(self, initial_state=None, episode_starts=None) -> None:
         """Start a new rollout; a recurrent agent passes its state and which envs start an
         episode at the first step, so training can replay the GRU from the same point."""
@@ -224,7 +254,7 @@ class RolloutBuffer:
     def compute_returns_and_advantages(
         self, last_values, gamma: float, gae_lambda: float
     ) -> None:
-        """GAE over the full rollout (seed §GAE); `last_values` = V(s_T) for the obs after
+        """GAE over the full rollout (Schulman et al. 2016); `last_values` = V(s_T) for the obs after
         the last step. The successor value of step t is V(s_{t+1}), except V(final obs) where
         step t was truncated and nothing where it terminated."""
         if not self.full:

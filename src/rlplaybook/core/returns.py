@@ -1,6 +1,7 @@
 """Return and advantage estimators, written once and shared by every algorithm.
 
-All functions are numpy-only. Arrays are time-major: shape [T] or [T, n_envs].
+All functions are numpy-only (`normalize_advantages` and `lambda_returns` also take torch
+tensors, as arithmetic). Arrays are time-major: shape [T] or [T, n_envs].
 """
 
 from __future__ import annotations
@@ -25,6 +26,17 @@ def reward_to_go(rewards, gamma: float) -> np.ndarray:
     return out
 
 
+def normalize_advantages(advantages, eps: float = 1e-8):
+    """(A - mean A) / (std A + eps) over a batch, the sample std (n - 1): what PPO (per
+    minibatch), A2C (per rollout) and REINFORCE (per batch of episodes) apply when
+    `normalize_advantages` is on. Torch tensors keep their type (no gradient flows through
+    the statistics of detached advantages); anything else becomes a float64 numpy array."""
+    if not hasattr(advantages, "std") or isinstance(advantages, np.ndarray):
+        advantages = np.asarray(advantages, dtype=np.float64)
+        return (advantages - advantages.mean()) / (advantages.std(ddof=1) + eps)
+    return (advantages - advantages.mean()) / (advantages.std() + eps)
+
+
 def td_target(reward, next_value, terminated, gamma: float):
     """One-step TD target r + gamma (1 - terminated) V(s'): no bootstrap past a terminal state."""
     return reward + gamma * (1.0 - np.asarray(terminated, dtype=np.float64)) * next_value
@@ -39,7 +51,7 @@ def gae(
     gamma: float,
     lam: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Generalized advantage estimation (seed §GAE) -> (advantages, returns).
+    """Generalized advantage estimation (Schulman et al. 2016, eq. 16) -> (advantages, returns).
 
     delta_t = r_t + gamma (1 - terminated_t) V(s_{t+1}) - V(s_t)
     A_t     = delta_t + gamma lam (1 - done_t) A_{t+1}
@@ -89,7 +101,7 @@ def n_step_return(rewards, terminated, dones, valid, gamma: float):
 
 
 def lambda_returns(rewards, next_values, discounts, lam: float):
-    """TD(lambda) returns over a finite horizon (seed §Latent World Models, Dreamer):
+    """TD(lambda) returns over a finite horizon (Hafner et al. 2020, Dreamer's V_lambda):
 
         G_t = r_t + d_t [(1 - lam) V(s_{t+1}) + lam G_{t+1}],   G_H = V(s_H)
 

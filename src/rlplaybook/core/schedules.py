@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Literal
 
-ScheduleKind = Literal["constant", "linear", "exponential", "cosine"]
 SCHEDULES = ("constant", "linear", "exponential", "cosine")
 
 

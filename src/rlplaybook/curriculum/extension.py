@@ -1,5 +1,5 @@
 """The `curriculum` config section: difficulty-parameterized training envs steered by a
-scheduler that reads each finished episode's success (seed §Curriculum learning).
+scheduler that reads each finished episode's success (docs/shaping_curriculum.md).
 
 wrap_env puts a `DifficultyWrapper` on every training env (and the evaluation env, held
 at `curriculum_eval_difficulty`, the real task by default). The `CurriculumCallback` sees

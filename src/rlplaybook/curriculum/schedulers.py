@@ -1,4 +1,4 @@
-"""Difficulty schedulers (seed §Curriculum learning): where d in [0, 1] goes next.
+"""Difficulty schedulers (docs/shaping_curriculum.md): where d in [0, 1] goes next.
 
 Adaptive:  every `window` finished episodes,  d <- clip(d + eta (p_hat - p*), 0, 1),
            p_hat = the success rate of those episodes. The seed prints the sign the other

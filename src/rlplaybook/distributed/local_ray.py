@@ -28,13 +28,22 @@ LOOPBACK = "127.0.0.1"
 
 
 def ray_init(address: str | None = None, num_cpus: int | None = None) -> Any:
-    """Connect to the Ray cluster at `address` (or `RAY_ADDRESS`), or start a local one bound to
-    127.0.0.1 with no dashboard. Returns the `ray` module; reuses a running session."""
+    """Connect to the Ray cluster at `address` (or `RAY_ADDRESS`; one on 127.0.0.1 as a
+    loopback node), or start a local one bound to 127.0.0.1 with no dashboard. Returns the
+    `ray` module; reuses a running session."""
     import ray
 
     if ray.is_initialized():
         return ray
     address = address or os.environ.get("RAY_ADDRESS") or None
+    if address and _is_loopback(address.rpartition("://")[2].rpartition(":")[0].strip("[]")):
+        # a cluster on loopback (another process's local Ray, or `ray start --head
+        # --node-ip-address 127.0.0.1`): this driver must be a loopback node too, else Ray
+        # gives it the machine's IP and it reaches for services that do not listen there
+        with _loopback_node():
+            ray.init(address=address, _node_ip_address=LOOPBACK, log_to_driver=False,
+                     logging_level=logging.WARNING)
+        return ray
     if address:
         ray.init(address=address, log_to_driver=False)  # the cluster's own settings apply
         return ray

@@ -1,33 +1,41 @@
-"""On-policy training with Ray env runners: W workers x E envs each, one learner.
+"""Ray env runners: a collector (experiment/collector.py) of W actors x E envs each.
 
-Acme's split: the runner is an actor (acts, observes), the learner learns. Each runner holds
-the very same agent class as a single-process run, built with E envs, so acting, the rollout
-buffer and GAE are the library's own code. Per iteration:
+Acme's split: a runner acts and observes, the learner learns. Each runner holds the very same
+agent class as a single-process run, built with E envs, and steps them with the very same
+`VectorEnvCollector` the Trainer uses in process (act, env step, true final observation, NaN
+check, episode accumulators). The Trainer drives `RayCollector` like any collector, so
+evaluation, checkpoints, early stop, NaN guards and rollback, alerts, trackers and `--resume`
+are the Trainer's, the same as for a local run. One `collect` call is one round:
 
-    1. learner: theta -> ray.put once (the weights broadcast)
-    2. every runner: load theta; n_steps vector steps of act / env.step / observe on its
-       E envs; GAE on its own rows with V_theta (the same theta the learner holds, so the
-       advantages equal what the learner would compute); return the rollout arrays
-    3. learner: the W rollouts side by side = one rollout of W*E envs; learn() (PPO's or
-       A2C's loss, unchanged); log; next iteration
-
-Off-policy algorithms (dqn, sac, td3) use the same runners for collection only: each
-iteration the learner broadcasts its networks (modules only: each runner keeps its own
-random generators), every runner steps its E envs `collect_steps` times with `act` (random
-until `learning_starts`, counted in the run's steps) and returns the transitions; the
-learner feeds them to its replay step by step and calls `update()` after each, as the
-Trainer would. The policy that collected a batch is at most one iteration old, which
-off-policy learning tolerates.
+    1. learner: its acting weights -> ray.put once (the broadcast)
+    2. on-policy (ppo, a2c): every runner loads them and fills its rollout buffer (n_steps
+       vector steps of act / step / observe on its E envs, V(s_T) bootstraps included);
+       the learner stacks the W rollouts side by side (one rollout of W*E envs), hands it to
+       `observe_rollout`, and its unchanged `update()` computes GAE with the same weights and
+       learns (PPO's or A2C's loss).
+       off-policy (dqn, sac, td3): every runner steps `ray_collect_steps` times with `act`
+       (random until learning_starts, counted in the run's steps) and returns the
+       transitions; the learner observes them step by step and calls `update()` after each,
+       as the Trainer does in process. The policy that collected a round is at most one
+       round old, which off-policy learning tolerates.
 
 Runner w steps envs seeded `seed + w*E + j`, exactly the seeds a single vector env of W*E
-envs would use. Observation normalization and recurrent policies are refused (their state
+envs would use; its agent is seeded `seed + w*E`. A checkpoint holds each runner's state
+(env snapshots, observation, episode accumulators, its agent's acting state and its process's
+global RNGs), taken between rounds, so a resumed run continues exactly.
+
+Faults: a runner that dies (its process killed, its node lost) or takes longer than
+`ray_timeout` for a round is killed and replaced by a fresh one (new env seeds), and the
+round it was collecting is dropped and collected again by the replacement; up to
+`ray_restarts` times in a run, then the run stops with an error. Both are counted
+(`ray/runner_restarts`, `ray/dropped_rollouts`: a metrics line when it happens, and
+summary.json). Observation normalization and recurrent policies are refused (their state
 would have to be merged across runners); reward scaling keeps per-runner statistics.
 """
 
 from __future__ import annotations
 
-import math
-import os
+import sys
 import time
 from dataclasses import replace
 from typing import Any
@@ -35,17 +43,24 @@ from typing import Any
 import numpy as np
 
 from rlplaybook.core.agent import Transition
-from rlplaybook.core.errors import ConfigError
+from rlplaybook.core.errors import ConfigError, EnvError, RLPlaybookError
+from rlplaybook.experiment.collector import Collected
 
-ROLLOUT_FIELDS = ("obs", "actions", "rewards", "terminated", "truncated", "values", "log_probs",
-                  "truncation_values", "advantages", "returns", "deltas", "action_masks")
+TRANSITION_FIELDS = ("obs", "action", "reward", "next_obs", "terminated", "truncated")
 
 
 def check_distributable(spec: Any) -> None:
+    """ConfigError unless `spec` can run with `ray_workers` runners (before anything is written)."""
     from rlplaybook.algos.off_policy import OffPolicyAgent
     from rlplaybook.algos.on_policy import OnPolicyAgent
     from rlplaybook.algos.registry import get_algorithm
 
+    workers, n_envs = spec.trainer.ray_workers, spec.trainer.n_envs
+    if workers < 1:
+        raise ConfigError(f"--ray-workers {workers} must be at least 1")
+    if n_envs % workers:
+        raise ConfigError(f"n_envs={n_envs} does not split over --ray-workers {workers}: use a "
+                          "multiple of the workers")
     cls = get_algorithm(spec.algo)
     on_policy = issubclass(cls, OnPolicyAgent) and cls.uses_rollout_buffer
     if not (on_policy or issubclass(cls, OffPolicyAgent)):
@@ -58,6 +73,9 @@ def check_distributable(spec: Any) -> None:
         if getattr(spec.agent, key, False):
             raise ConfigError(f"distributed rollouts do not support {key}=true yet (its state lives "
                               "in each runner)")
+    if spec.trainer.env_python_only:
+        raise ConfigError(f"--ray-workers needs an env other processes can build; this one is "
+                          f"{spec.trainer.env_python_only}")
     from rlplaybook.experiment.extensions import Extension, build_extensions
 
     for ext in build_extensions(spec):  # trackers and alerts ride along; task changes do not yet
@@ -68,312 +86,318 @@ def check_distributable(spec: Any) -> None:
                               f"(it hooks {', '.join(hooks)}); turn it off for --ray-workers")
 
 
-def _with_envs(spec: Any, n_envs: int, seed: int) -> Any:
-    return replace(spec, trainer=replace(spec.trainer, n_envs=n_envs, seed=seed))
+def is_on_policy(algo: str) -> bool:
+    from rlplaybook.algos.on_policy import OnPolicyAgent
+    from rlplaybook.algos.registry import get_algorithm
+
+    return issubclass(get_algorithm(algo), OnPolicyAgent)
+
+
+def acting_weights(agent: Any) -> dict[str, Any]:
+    """What a runner needs to act as `agent` does: tensors only, so each runner keeps its own
+    acting RNG (the ActorCritic's extra state; the off-policy generators are not modules)."""
+    import torch
+
+    if hasattr(agent, "take_rollout"):
+        return {k: v.detach().cpu() for k, v in agent.net.state_dict().items() if hasattr(v, "detach")}
+    return {name: getattr(agent, name).state_dict() for name in agent.checkpointed
+            if isinstance(getattr(agent, name), torch.nn.Module)}
 
 
 class EnvRunner:
-    """One Ray actor: E envs and an acting copy of the agent."""
+    """One Ray actor: E envs stepped by a `VectorEnvCollector`, and an acting copy of the agent.
 
-    def __init__(self, config: dict[str, Any], worker: int, envs_per_worker: int) -> None:
+    `config` is the run's `RunSpec.to_dict()`; runner `worker` of a run with E envs per runner."""
+
+    def __init__(self, config: dict[str, Any], worker: int, envs_per_worker: int,
+                 total_envs: int | None = None) -> None:
         import torch
 
+        from rlplaybook.experiment.collector import VectorEnvCollector
         from rlplaybook.experiment.run import build_agent, make_train_envs, resolve
 
         torch.set_num_threads(1)
-        sets = {k: v for k, v in config.items() if k not in ("algo", "env")}
+        sets = {k: v for k, v in config.items() if k not in ("algo", "env", "ray_workers")}
         spec = resolve(config["algo"], config["env"], sets=sets)
-        self.spec = _with_envs(spec, envs_per_worker, spec.trainer.seed + worker * envs_per_worker)
+        seed = spec.trainer.seed + worker * envs_per_worker
+        self.spec = replace(spec, trainer=replace(spec.trainer, n_envs=envs_per_worker, seed=seed))
+        self.worker, self.envs_per_worker = worker, envs_per_worker
+        self.total_envs = total_envs or envs_per_worker  # agent.steps advance by all runners' envs
         self.agent = build_agent(self.spec, extensions=[])
-        self.envs = make_train_envs(self.spec, extensions=[])
-        self.obs, _ = self.envs.reset(seed=self.spec.trainer.seed)
-        self.ep_return = np.zeros(envs_per_worker)
-        self.ep_length = np.zeros(envs_per_worker, dtype=np.int64)
+        self.collector = VectorEnvCollector(make_train_envs(self.spec, extensions=[]))
+        self.collector.start(seed, None)
 
-    def step(self, returns: list, lengths: list) -> Transition:
-        """One vector step with the Trainer's conventions (true final obs swapped in; finished
-        episodes' returns and lengths appended)."""
-        from rlplaybook.experiment.trainer import _with_final_obs
+    def start(self, seed: int, state: dict[str, Any] | None) -> str | None:
+        """Reset the envs with `seed` (env j: seed + j), then restore `state()` if given;
+        returns why the envs could not be restored exactly, or None."""
+        from rlplaybook.experiment.trainer import set_global_rng_state
 
-        obs = self.obs
-        action = self.agent.act(obs)
-        next_obs, reward, terminated, truncated, info = self.envs.step(action)
-        done = terminated | truncated
-        real_next = _with_final_obs(next_obs, info, done) if done.any() else next_obs
-        self.ep_return += reward
-        self.ep_length += 1
-        if done.any():
-            returns.extend(self.ep_return[done].tolist())
-            lengths.extend(self.ep_length[done].tolist())
-            self.ep_return[done] = 0.0
-            self.ep_length[done] = 0
-        self.obs = next_obs
-        return Transition(obs, action, reward, real_next, terminated, truncated, info)
+        refused = self.collector.start(seed, None if state is None else state["envs"])
+        if state is not None:
+            self.agent.load_state_dict(state["agent"])
+            set_global_rng_state(state["rng"])
+        return refused
+
+    def state(self) -> dict[str, Any]:
+        from rlplaybook.experiment.trainer import global_rng_state
+
+        return {"envs": self.collector.state_dict(), "agent": self.agent.state_dict(),
+                "rng": global_rng_state()}
 
     def collect(self, weights: dict[str, Any], steps_done: int) -> dict[str, Any]:
-        """On-policy: one full rollout with the broadcast weights, GAE'd, back to the learner."""
+        """On-policy: one full rollout with the broadcast weights."""
         agent = self.agent
         missing, unexpected = agent.net.load_state_dict(weights, strict=False)
         assert not unexpected and all(k.endswith("_extra_state") for k in missing), (missing, unexpected)
         agent.steps = steps_done  # schedules read the run's progress
-        returns, lengths = [], []
+        returns, lengths, nonfinite, steps = [], [], 0, 0
         start = time.perf_counter()
         while not agent.buffer.full:
-            agent.observe(self.step(returns, lengths))
-        buf = agent.buffer
-        c = agent.config
-        buf.compute_returns_and_advantages(agent.predict_values(agent._last_next_obs), c.gamma,
-                                           c.gae_lambda)
-        out = {f: None if getattr(buf, f) is None else getattr(buf, f).copy() for f in ROLLOUT_FIELDS}
-        buf.reset()
-        return {"rollout": out, "returns": returns, "lengths": lengths,
-                "seconds": time.perf_counter() - start}
+            item = self.collector.step(agent)
+            steps += 1
+            if item.transition is not None:
+                agent.observe(item.transition)
+            else:
+                nonfinite += 1
+            if len(item.returns):
+                returns.extend(item.returns.tolist())
+                lengths.extend(item.lengths.tolist())
+        return {"rollout": agent.take_rollout(), "returns": returns, "lengths": lengths,
+                "nonfinite": nonfinite, "vector_steps": steps, "seconds": time.perf_counter() - start}
 
-    def collect_transitions(self, weights: dict[str, Any], steps_done: int, n_steps: int) -> dict[str, Any]:
-        """Off-policy: `n_steps` vector steps with the broadcast networks; the transitions back."""
+    def collect_transitions(self, weights: dict[str, Any], steps_done: int, n_steps: int) -> list[tuple]:
+        """Off-policy: `n_steps` vector steps with the broadcast networks; per step the
+        transition's arrays (None where it was not finite) and the episodes that ended."""
         agent = self.agent
         for name, state in weights.items():
             getattr(agent, name).load_state_dict(state)
         agent.steps = steps_done  # random actions until learning_starts, schedules by progress
-        fields = ("obs", "action", "reward", "next_obs", "terminated", "truncated")
-        rows: dict[str, list] = {k: [] for k in fields}
-        returns, lengths = [], []
+        out = []
         for _ in range(n_steps):
-            t = self.step(returns, lengths)
-            for key in fields:
-                rows[key].append(getattr(t, key))
-            agent.steps += self.spec.trainer.n_envs
-        return {"transitions": {k: _stack_time(v) for k, v in rows.items()}, "returns": returns,
-                "lengths": lengths}
+            item = self.collector.step(agent)
+            t = item.transition
+            out.append((None if t is None else tuple(getattr(t, k) for k in TRANSITION_FIELDS),
+                        item.returns, item.lengths))
+            agent.steps += self.total_envs
+        return out
+
+    def pid(self) -> int:
+        import os
+
+        return os.getpid()
 
     def close(self) -> None:
-        self.envs.close()
+        self.collector.close()
 
 
-def _stack_time(values: list[Any]) -> Any:
-    if isinstance(values[0], dict):
-        return {k: np.stack([v[k] for v in values]) for k in values[0]}
-    return np.stack(values)
+def _runner_error(worker: int, exc: BaseException) -> RLPlaybookError:
+    """What a runner raised (our own one-line errors as they are), or one line naming it."""
+    cause = getattr(exc, "cause", None)
+    if isinstance(cause, RLPlaybookError):
+        return cause
+    text = " ".join(str(cause or exc).split())
+    return EnvError(f"Ray runner {worker} failed: {text[:300]}")
 
 
-def _stack(rollouts: list[dict[str, Any]], field: str) -> Any:
-    parts = [r[field] for r in rollouts]
+def _map_leaves(obj: Any, fn: Any) -> Any:
+    """`fn` applied to every leaf of nested dicts, lists and tuples."""
+    if isinstance(obj, dict):
+        return {k: _map_leaves(v, fn) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_map_leaves(v, fn) for v in obj)
+    return fn(obj)
+
+
+def _writable(leaf: Any) -> Any:
+    """Ray hands numpy arrays back read-only (zero-copy from its object store): a copy."""
+    return leaf.copy() if isinstance(leaf, np.ndarray) and not leaf.flags.writeable else leaf
+
+
+def _picklable(leaf: Any) -> Any:
+    """A checkpoint's runner state, ready for Ray: torch cannot pickle its unsigned tensors
+    (numpy's RNG keys are uint32), which travel as the numpy arrays they were saved from."""
+    import torch
+
+    if isinstance(leaf, torch.Tensor) and leaf.dtype in (torch.uint16, torch.uint32, torch.uint64):
+        return leaf.numpy()
+    return leaf
+
+
+def _concat(parts: list[Any], axis: int) -> Any:
     if parts[0] is None:
         return None
     if isinstance(parts[0], dict):
-        return {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
-    return np.concatenate(parts, axis=1)  # [n_steps, envs]: runners side by side
+        return {k: np.concatenate([p[k] for p in parts], axis=axis) for k in parts[0]}
+    return np.concatenate(parts, axis=axis)
 
 
-class DistributedPPO:
-    """The learner side: runners as Ray actors, one agent with W*E envs' worth of rollout."""
+class RayCollector:
+    """The Trainer's collector for `ray_workers` W > 0: W `EnvRunner` actors, n_envs/W envs each."""
 
-    def __init__(self, spec: Any, workers: int, envs_per_worker: int, address: str | None = None) -> None:
-        if workers < 1 or envs_per_worker < 1:
-            raise ConfigError(f"workers ({workers}) and envs_per_worker ({envs_per_worker}) must be >= 1")
+    envs = None  # no env in this process: extensions that set env attributes are refused
+
+    def __init__(self, spec: Any, address: str | None = None) -> None:
         check_distributable(spec)
+        import ray
+
         from rlplaybook.distributed.local_ray import ray_init
-        from rlplaybook.experiment.run import build_agent
 
+        t = spec.trainer
+        self.workers, self.n_envs = t.ray_workers, t.n_envs
+        self.envs_per_worker = t.n_envs // t.ray_workers
+        self.on_policy = is_on_policy(spec.algo)
+        self.collect_steps, self.timeout = t.ray_collect_steps, t.ray_timeout
+        self.max_restarts = t.ray_restarts
+        self.started_ray = not ray.is_initialized()
         self.ray = ray_init(address)
-        self.spec = _with_envs(spec, workers * envs_per_worker, spec.trainer.seed)
-        self.learner = build_agent(self.spec, extensions=[])
-        remote = self.ray.remote(num_cpus=1)(EnvRunner)
-        config = spec.to_dict()
-        self.runners = [remote.remote(config, w, envs_per_worker) for w in range(workers)]
-        self.steps = 0
-        self.steps_per_iteration = workers * envs_per_worker * spec.agent.n_steps
+        self.config = spec.to_dict()
+        self.seed = t.seed
+        self.restarts = 0
+        self.dropped = 0
+        self.collect_seconds = 0.0
+        self._actor = self.ray.remote(num_cpus=1)(EnvRunner)
+        self.runners: list[Any] = []
+        try:
+            self.runners = [self._new_runner(w) for w in range(self.workers)]
+            for w, runner in enumerate(self.runners):  # built: env or config errors surface here
+                try:
+                    self.ray.get(runner.pid.remote())
+                except RLPlaybookError:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - a Ray error: one line, not its traceback
+                    raise _runner_error(w, exc) from None
+        except BaseException:
+            self.close()
+            raise
 
-    def iteration(self) -> dict[str, Any]:
-        ray, learner = self.ray, self.learner
-        start = time.perf_counter()
-        # tensors only: each runner keeps its own act_rng (the net's extra state), else every
-        # runner would draw the same action noise
-        weights = ray.put({k: v.detach().cpu() for k, v in learner.net.state_dict().items()
-                           if hasattr(v, "detach")})
-        results = ray.get([r.collect.remote(weights, self.steps) for r in self.runners])
-        collect_s = time.perf_counter() - start
-        buf = learner.buffer
-        for field in ROLLOUT_FIELDS:
-            stacked = _stack([r["rollout"] for r in results], field)
-            if stacked is None:
-                continue
-            if isinstance(stacked, dict):
-                for k, v in stacked.items():
-                    buf.obs[k][:] = v
+    def _new_runner(self, worker: int) -> Any:
+        return self._actor.remote(self.config, worker, self.envs_per_worker, self.n_envs)
+
+    # ---- the collector protocol ---------------------------------------------------------
+    def start(self, seed: int, state: dict[str, Any] | None) -> str | None:
+        runner_states: list[Any] = [None] * self.workers
+        refused: list[str] = []
+        if state is not None:
+            saved = state.get("runners")
+            if saved is None or len(saved) != self.workers:
+                refused.append(state.get("refused") or (
+                    f"the checkpoint's envs were collected by {len(saved or [])} Ray runners, "
+                    f"not {self.workers}"))
             else:
-                getattr(buf, field)[:] = stacked
-        buf.pos, buf.ready = buf.n_steps, True
-        batch = buf.n_steps * buf.n_envs
-        self.steps += batch
-        learner.steps = self.steps
-        metrics = learner.learn()
-        buf.reset()
-        learner.updates += 1
-        returns = [x for r in results for x in r["returns"]]
-        lengths = [x for r in results for x in r["lengths"]]
-        return {"metrics": metrics, "returns": returns, "lengths": lengths, "collect_s": collect_s,
-                "iteration_s": time.perf_counter() - start, "steps": batch}
+                runner_states = _map_leaves(list(saved), _picklable)
+                self.restarts, self.dropped = int(state["restarts"]), int(state["dropped"])
+        E = self.envs_per_worker
+        results = self.ray.get([r.start.remote(seed + w * E, runner_states[w])
+                                for w, r in enumerate(self.runners)])
+        refused += [f"runner {w}: {why}" for w, why in enumerate(results) if why is not None]
+        return "; ".join(refused) if refused else None
 
-    def close(self) -> None:
-        for r in self.runners:
-            self.ray.kill(r)
-
-
-class DistributedOffPolicy:
-    """Off-policy learner fed by Ray runners' transitions (W runners x E envs)."""
-
-    def __init__(self, spec: Any, workers: int, envs_per_worker: int, address: str | None = None,
-                 collect_steps: int = 64) -> None:
-        if workers < 1 or envs_per_worker < 1 or collect_steps < 1:
-            raise ConfigError(f"workers ({workers}), envs_per_worker ({envs_per_worker}) and "
-                              f"collect_steps ({collect_steps}) must be >= 1")
-        check_distributable(spec)
-        import torch
-
-        from rlplaybook.distributed.local_ray import ray_init
-        from rlplaybook.experiment.run import build_agent
-
-        self.ray = ray_init(address)
-        self.spec = _with_envs(spec, workers * envs_per_worker, spec.trainer.seed)
-        self.learner = build_agent(self.spec, extensions=[])
-        self.modules = [n for n in self.learner.checkpointed
-                        if isinstance(getattr(self.learner, n), torch.nn.Module)]
-        remote = self.ray.remote(num_cpus=1)(EnvRunner)
-        config = spec.to_dict()
-        self.runners = [remote.remote(config, w, envs_per_worker) for w in range(workers)]
-        self.collect_steps = collect_steps
-        self.steps_per_iteration = workers * envs_per_worker * collect_steps
-        self.steps = 0
-
-    def iteration(self) -> dict[str, Any]:
-        ray, learner = self.ray, self.learner
+    def collect(self, agent: Any) -> list[Collected]:
         start = time.perf_counter()
-        weights = ray.put({n: getattr(learner, n).state_dict() for n in self.modules})
-        results = ray.get([r.collect_transitions.remote(weights, self.steps, self.collect_steps)
-                           for r in self.runners])
-        collect_s = time.perf_counter() - start
-        batch = {k: _stack([r["transitions"] for r in results], k)
-                 for k in ("obs", "action", "reward", "next_obs", "terminated", "truncated")}
-        metrics: dict[str, float] = {}
-        for t in range(self.collect_steps):
-            step = {k: ({kk: vv[t] for kk, vv in v.items()} if isinstance(v, dict) else v[t])
-                    for k, v in batch.items()}
-            learner.observe(Transition(step["obs"], step["action"], step["reward"], step["next_obs"],
-                                       step["terminated"], step["truncated"], {}))
-            out = learner.update()
-            if out is not None:
-                metrics = out
-        self.steps = learner.steps
-        return {"metrics": metrics, "returns": [x for r in results for x in r["returns"]],
-                "lengths": [x for r in results for x in r["lengths"]], "collect_s": collect_s,
-                "iteration_s": time.perf_counter() - start, "steps": self.steps_per_iteration}
+        weights = self.ray.put(acting_weights(agent))
+        steps_done = int(agent.steps)
+        if self.on_policy:
+            results, faults = self._round(lambda r: r.collect.remote(weights, steps_done), steps_done)
+            items = [self._rollout_item(results)]
+        else:
+            results, faults = self._round(
+                lambda r: r.collect_transitions.remote(weights, steps_done, self.collect_steps), steps_done)
+            items = self._transition_items(results)
+        if faults:
+            items[0].metrics = {"ray/runner_restarts": self.restarts, "ray/dropped_rollouts": self.dropped}
+        self.collect_seconds += time.perf_counter() - start
+        return items
+
+    def state_dict(self) -> dict[str, Any]:
+        states = _map_leaves(self.ray.get([r.state.remote() for r in self.runners]), _writable)
+        return {"runners": states, "restarts": self.restarts, "dropped": self.dropped}
+
+    def summary(self) -> dict[str, Any]:
+        return {"distributed/workers": self.workers, "distributed/envs_per_worker": self.envs_per_worker,
+                "distributed/collect_seconds": self.collect_seconds,
+                "ray/runner_restarts": self.restarts, "ray/dropped_rollouts": self.dropped}
 
     def close(self) -> None:
         for r in self.runners:
-            self.ray.kill(r)
+            try:
+                self.ray.kill(r, no_restart=True)
+            except Exception:  # noqa: BLE001 - already gone
+                pass
+        self.runners = []
+        if self.started_ray and self.ray.is_initialized():
+            self.ray.shutdown()
 
+    # ---- one round, with dead or hung runners replaced ----------------------------------
+    def _round(self, call: Any, steps_done: int) -> tuple[list[Any], int]:
+        from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
 
-def make_distributed(spec: Any, workers: int, envs_per_worker: int, address: str | None = None) -> Any:
-    from rlplaybook.algos.on_policy import OnPolicyAgent
-    from rlplaybook.algos.registry import get_algorithm
+        pending = {w: call(r) for w, r in enumerate(self.runners)}
+        results: list[Any] = [None] * self.workers
+        faults = 0
+        while pending:
+            refs = list(pending.values())
+            ready, _ = self.ray.wait(refs, num_returns=len(refs), timeout=self.timeout)
+            ready = set(ready)
+            for w, ref in list(pending.items()):
+                if ref in ready:
+                    try:
+                        results[w] = self.ray.get(ref)
+                        del pending[w]
+                        continue
+                    except RayTaskError as exc:  # the runner raised: an env or config error
+                        raise _runner_error(w, exc) from None
+                    except (RayActorError, GetTimeoutError) as exc:
+                        why = f"died ({type(exc).__name__})"
+                else:
+                    why = f"took longer than ray_timeout={self.timeout:g}s"
+                self._replace(w, why, steps_done)
+                faults += 1
+                pending[w] = call(self.runners[w])
+        return results, faults
 
-    check_distributable(spec)
-    if issubclass(get_algorithm(spec.algo), OnPolicyAgent):
-        return DistributedPPO(spec, workers, envs_per_worker, address)
-    return DistributedOffPolicy(spec, workers, envs_per_worker, address)
+    def _replace(self, worker: int, why: str, steps_done: int) -> None:
+        if self.restarts >= self.max_restarts:
+            raise EnvError(f"Ray runner {worker} {why} at step {steps_done}, after {self.restarts} "
+                           f"runner restart(s) (allowed: ray_restarts={self.max_restarts}); stopping")
+        try:
+            self.ray.kill(self.runners[worker], no_restart=True)
+        except Exception:  # noqa: BLE001 - already gone
+            pass
+        self.restarts += 1
+        self.dropped += 1
+        runner = self._new_runner(worker)
+        self.runners[worker] = runner
+        # fresh envs with seeds no runner used at this step; the round's ray_timeout counts
+        # from here, not from the actor's start (a process importing torch)
+        seed = self.seed + steps_done + self.restarts * self.n_envs + worker * self.envs_per_worker
+        try:
+            self.ray.get(runner.start.remote(seed, None), timeout=max(120.0, self.timeout))
+        except Exception as exc:  # noqa: BLE001 - any failure to start is the run's end
+            raise EnvError(f"Ray runner {worker} {why} at step {steps_done}, and its replacement "
+                           f"did not start: {' '.join(str(exc).split())[:300]}") from None
+        print(f"rlplaybook: Ray runner {worker} {why} at step {steps_done}; replaced it "
+              f"({self.restarts} of ray_restarts={self.max_restarts}); its round is collected again",
+              file=sys.stderr, flush=True)
 
+    def _rollout_item(self, results: list[dict[str, Any]]) -> Collected:
+        rollouts = [r["rollout"] for r in results]
+        rows = {name: _concat([r["rows"][name] for r in rollouts], axis=1) for name in rollouts[0]["rows"]}
+        next_obs = _concat([r["next_obs"] for r in rollouts], axis=0)
+        return Collected(sum(r["vector_steps"] for r in results) * self.envs_per_worker,
+                         rollout={"rows": rows, "next_obs": next_obs},
+                         returns=np.asarray([x for r in results for x in r["returns"]], dtype=np.float64),
+                         lengths=np.asarray([x for r in results for x in r["lengths"]], dtype=np.int64),
+                         nonfinite=sum(r["nonfinite"] for r in results))
 
-def train_distributed(spec: Any, run_dir: str, workers: int, envs_per_worker: int,
-                      address: str | None = None, console: bool = False) -> dict[str, Any]:
-    """Train to `spec.trainer.total_steps` with Ray runners; writes metrics.jsonl, final
-    evaluation and final.pt like an ordinary run, so `rlplaybook eval/report/compare` read it."""
-
-    import yaml
-
-    from rlplaybook.envs.sources import env_options
-    from rlplaybook.experiment.checkpoint import atomic_write_text, save_checkpoint
-    from rlplaybook.experiment.evaluation import eval_seed, evaluate
-    from rlplaybook.experiment.extensions import build_extensions
-    from rlplaybook.experiment.run import _checkpoint_meta, _write_summary, peak_rss_mb
-    from rlplaybook.track.logger import Logger
-
-    trainer = make_distributed(spec, workers, envs_per_worker, address)
-    os.makedirs(run_dir, exist_ok=True)
-    atomic_write_text(os.path.join(run_dir, "config.yaml"),
-                      yaml.safe_dump(trainer.spec.to_dict(), sort_keys=False))
-    logger = Logger.for_run(run_dir, spec.trainer.tensorboard, console=console)
-    extensions = build_extensions(spec)
-    for ext in extensions:
-        for backend in ext.backends(run_dir):
-            logger.add_backend(backend)
-    window: list[float] = []
-    start = time.perf_counter()
-    collect_s = 0.0
-    episodes = 0
-    iterations = math.ceil(spec.trainer.total_steps / trainer.steps_per_iteration)
-    try:
-        for _ in range(iterations):
-            out = trainer.iteration()
-            collect_s += out["collect_s"]
-            episodes += len(out["returns"])
-            window = (window + out["returns"])[-spec.trainer.episode_window:]
-            elapsed = time.perf_counter() - start
-            row = {**out["metrics"], "time/fps": trainer.steps / elapsed, "time/wall_clock": elapsed,
-                   "distributed/collect_fps": out["steps"] / out["collect_s"]}
-            if window:
-                row.update({"episode/return_mean": float(np.mean(window)),
-                            "episode/return_median": float(np.median(window))})
-            logger.log(row, trainer.steps)
-        result = evaluate(trainer.learner, spec.env, spec.trainer.eval_episodes,
-                          seed=eval_seed(spec.trainer.seed), **env_options(spec.trainer))
-        logger.log(result, trainer.steps)
-        save_checkpoint(os.path.join(run_dir, "checkpoints", "final.pt"),
-                        {**_checkpoint_meta(trainer.spec), "steps": trainer.steps,
-                         "agent": trainer.learner.state_dict(),
-                         "trainer": {"steps": trainer.steps, "episodes": episodes, "recent_returns": window,
-                                     "recent_lengths": [], "wall_clock": time.perf_counter() - start}})
-    finally:
-        logger.close()
-        trainer.close()
-    wall = time.perf_counter() - start
-    summary = {**{k: v for k, v in result.items() if k.startswith("eval/")},
-               "episode/return_mean": float(np.mean(window)) if window else float("nan"),
-               "time/steps": trainer.steps, "time/wall_clock": wall, "time/fps": trainer.steps / wall,
-               "distributed/workers": workers, "distributed/envs_per_worker": envs_per_worker,
-               "distributed/collect_seconds": collect_s, "episodes": episodes,
-               "memory/peak_rss_mb": peak_rss_mb()}
-    for ext in extensions:
-        summary.update(ext.summary())
-    _write_summary(run_dir, summary)
-    return summary
-
-
-def train_on_ray(spec: Any, run_dir: str | None, workers: int, address: str | None = None,
-                 overwrite: bool = False) -> tuple[dict[str, Any], str]:
-    """`rlplaybook train ... --ray-workers W`: the run's n_envs split over W runners, into a
-    run directory owned and locked by the same rules as a local run (experiment/rundir.py)."""
-    from rlplaybook.experiment.run import default_run_dir
-    from rlplaybook.experiment.rundir import RunLock, check_target, remove_run_files
-
-    if workers < 1:
-        raise ConfigError(f"--ray-workers {workers} must be at least 1")
-    n_envs = spec.trainer.n_envs
-    if n_envs % workers:
-        raise ConfigError(f"n_envs={n_envs} does not split over --ray-workers {workers}: use a "
-                          "multiple of the workers")
-    check_distributable(spec)
-    run_dir = run_dir or default_run_dir(spec)
-    replacing = check_target(run_dir, overwrite)
-    import ray
-
-    os.makedirs(run_dir, exist_ok=True)
-    started_here = not ray.is_initialized()
-    try:
-        with RunLock(run_dir):
-            if replacing:
-                remove_run_files(run_dir)
-            return train_distributed(spec, run_dir, workers, n_envs // workers, address), run_dir
-    finally:
-        if started_here:
-            ray.shutdown()
+    def _transition_items(self, results: list[list[tuple]]) -> list[Collected]:
+        items = []
+        for t in range(self.collect_steps):
+            steps = [r[t] for r in results]  # runner order: env order
+            returns = np.concatenate([s[1] for s in steps])
+            lengths = np.concatenate([s[2] for s in steps])
+            if any(s[0] is None for s in steps):  # one runner's step was not finite: skip it all
+                items.append(Collected(self.n_envs, returns=returns, lengths=lengths, nonfinite=1))
+                continue
+            fields = [_concat([s[0][i] for s in steps], axis=0) for i in range(len(TRANSITION_FIELDS))]
+            items.append(Collected(self.n_envs, Transition(*fields, {}), returns=returns, lengths=lengths))
+        return items

@@ -1,4 +1,4 @@
-"""Bit flipping (Andrychowicz et al. 2017, HER §3.1): the sparse-reward goal env that plain
+"""Bit flipping (Andrychowicz et al. 2017, HER section 3.1): the sparse-reward goal env that plain
 DQN cannot solve beyond a few bits and DQN + HER solves easily.
 
 State and goal are n random bits; action i flips bit i. The reward is -1 per step until

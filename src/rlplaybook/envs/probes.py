@@ -1,4 +1,4 @@
-"""Sanity-probe environments (seed §Diagnostics: "Sanity probe"), one skill each.
+"""Sanity-probe environments (docs/architecture.md, `rlplaybook probe`), one skill each.
 
 After Andy Jones' probe-environment idea: when an agent fails, run it on envs so small that
 the only way to fail is a bug in one named part. Each probe comes in a discrete-action

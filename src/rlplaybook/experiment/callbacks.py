@@ -65,7 +65,7 @@ class Periodic(Callback):
 
 
 class EvalCallback(Periodic):
-    """Greedy evaluation every `every` steps and once at the end; optionally stops the run
+    """Evaluation every `every` steps and once at the end; optionally stops the run
     when the evaluation mean reaches `stop_at_return`."""
 
     state_key = "eval"  # a run resumed at the step it last evaluated must not evaluate again

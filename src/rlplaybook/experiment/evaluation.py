@@ -1,5 +1,12 @@
-"""Greedy evaluation on a separate vector env with fixed seeds, so every evaluation of a
-run sees the same start states and differences between evaluations are the agent's.
+"""Evaluation on a separate vector env with fixed seeds, so every evaluation of a run sees
+the same start states and differences between evaluations are the agent's.
+
+Greedy by default (`act(deterministic=True)`). `deterministic=False` (the trainer field
+`eval_deterministic=false`) samples actions from the policy through the agent's `act_sampled(obs,
+rng)` with a generator of its own, seeded from the evaluation seed: repeatable, and it moves no
+training state or RNG, so a run trains the same whichever mode evaluates it. Why an option:
+a greedy policy can loop where the policy it learnt does not (MiniGrid, docs/atari.md). Every
+result says which mode produced it (`eval/deterministic`).
 
 `evaluate` is the one place that decides which episodes count (a quota per env, so the
 result does not depend on which env finishes first). Whatever else an evaluation reports
@@ -14,16 +21,36 @@ from typing import Any
 
 import numpy as np
 
+from rlplaybook.core.errors import ConfigError
 from rlplaybook.envs.make import make_vec_env
 from rlplaybook.experiment.guards import finite_checker, zero_non_finite
 
 # an evaluation episode of an env without its own time limit ends here
 EVAL_TIME_LIMIT = 10_000
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share seeds with training ones
+# sampled evaluation draws from SeedSequence((seed, SAMPLING_STREAM)): a stream apart from the
+# env's own (gymnasium seeds an env's np_random from SeedSequence(seed))
+SAMPLING_STREAM = 0x5A3D
 
 
 def eval_seed(seed: int) -> int:
     return seed + EVAL_SEED_OFFSET
+
+
+def sampling_rng(seed: int) -> np.random.Generator:
+    """The generator a sampled evaluation with env seed `seed` draws its actions from."""
+    return np.random.default_rng(np.random.SeedSequence((seed, SAMPLING_STREAM)))
+
+
+def check_sampled_evaluation(agent: Any, algo: str | None = None) -> None:
+    """ConfigError unless `agent` (an instance or class) can act sampled for evaluation."""
+    if not hasattr(agent, "act_sampled"):
+        from rlplaybook.algos.registry import algorithm_names, get_algorithm
+
+        name = algo or getattr(agent, "name", type(agent).__name__)
+        able = [n for n in algorithm_names() if hasattr(get_algorithm(n), "act_sampled")]
+        raise ConfigError(f"eval_deterministic=false: {name} has no sampled evaluation policy "
+                          f"(allowed with: {', '.join(able)}); use eval_deterministic=true")
 
 
 class EvalObserver:
@@ -62,10 +89,16 @@ def evaluate(
     env_wrappers: Sequence[Any] = (),
     drop_obs_keys: Sequence[str] = (),
     atari_wrappers: str = "auto",
+    deterministic: bool = True,
 ) -> dict[str, float]:
-    """Greedy episodes; metrics under `prefix/` (held-out evaluations use their own).
+    """Greedy episodes (`deterministic=False`: actions sampled from the policy, see the module
+    docstring); metrics under `prefix/` (held-out evaluations use their own).
     `env_imports`, `env_wrappers`, `drop_obs_keys`: the run's trainer fields of those names
     (`envs.sources.env_options(cfg)`), so the evaluation env is built like the training one."""
+    rng = None
+    if not deterministic:
+        check_sampled_evaluation(agent)
+        rng = sampling_rng(seed)
     k = min(episodes, max_parallel)
     quota = np.array([episodes // k + (i < episodes % k) for i in range(k)])
     envs = make_vec_env(env_id, k, env_kwargs, default_time_limit=EVAL_TIME_LIMIT,
@@ -88,10 +121,11 @@ def evaluate(
         running = {key: np.zeros(k) for key in keys}  # this episode's sum, per env
         sums: dict[str, list[float]] = {key: [] for key in keys}  # per counted episode
         while not (finished >= quota).all():
-            if recurrent:
-                action = agent.act(obs, deterministic=True, episode_starts=starts)
+            memory = {"episode_starts": starts} if recurrent else {}
+            if rng is None:
+                action = agent.act(obs, deterministic=True, **memory)
             else:
-                action = agent.act(obs, deterministic=True)
+                action = agent.act_sampled(obs, rng, **memory)
             obs, reward, terminated, truncated, info = envs.step(action)
             if not np.isfinite(reward).all():  # guarded as in training: zeroed and counted
                 nan_steps += 1
@@ -126,6 +160,7 @@ def evaluate(
         f"{prefix}/return_std": float(r.std()) if r.size else float("nan"),
         f"{prefix}/len_mean": float(np.mean(lengths)) if lengths else float("nan"),
         f"{prefix}/episodes": int(r.size),
+        f"{prefix}/deterministic": bool(deterministic),  # which policy produced the numbers
     }
     if successes:
         out[f"{prefix}/success_rate"] = float(np.mean(successes))

@@ -7,8 +7,13 @@ each an `Extension`: a config dataclass whose fields join the run's flat namespa
 - `wrap_env(env, index, training)`  every training env (index = its slot in the vector
   env) and, with training=False, the evaluation env: wrappers that change the task
   (curriculum difficulty, randomized dynamics, cost signals);
-- `wrap_agent(agent, obs_space, action_space)`  composition around the agent
-  (`core.agent.AgentWrapper`): reward terms, intrinsic bonuses, Lagrangian penalties;
+- `wrap_agent(agent, obs_space, action_space)`  the agent the run trains: reward terms,
+  intrinsic bonuses and Lagrangian penalties add a `core.streams.TransitionTransform` to the
+  transition pipeline (`experiment.transitions.add_transform`, applied in its `ORDER` before
+  `observe`); other changes wrap the agent (`core.agent.AgentWrapper`, e.g. parameter noise);
+- `produces(config)`  the extra reward streams (`reward_int`, `cost`; core/streams.py) its
+  transform hands an agent that learns them; `resolve` checks each stream an algorithm's
+  config switches on against them (`experiment.transitions.check_streams`);
 - `callbacks()`  Trainer callbacks (schedulers that react to finished episodes,
   held-out evaluations);
 - `backends(run_dir)`  Logger backends (MLflow, W&B, alerts);
@@ -27,7 +32,8 @@ from typing import TYPE_CHECKING, Any, ClassVar
 if TYPE_CHECKING:
     from rlplaybook.experiment.callbacks import Callback
 
-# section name -> "module:ExtensionClass"; order = order the hooks apply (first wraps first)
+# section name -> "module:ExtensionClass"; order = order the hooks apply (first wraps first);
+# the transition pipeline orders its stages itself (experiment.transitions.ORDER)
 EXTENSIONS: dict[str, str] = {
     "shaping": "rlplaybook.shaping.extension:ShapingExtension",
     "curriculum": "rlplaybook.curriculum.extension:CurriculumExtension",
@@ -50,6 +56,11 @@ class Extension:
     @classmethod
     def enabled(cls, config: Any) -> bool:
         return True
+
+    @classmethod
+    def produces(cls, config: Any) -> frozenset[str]:
+        """Extra reward streams (core/streams.py) this enabled section produces."""
+        return frozenset()
 
     def wrap_env(self, env: Any, index: int, training: bool) -> Any:
         return env

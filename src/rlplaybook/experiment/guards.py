@@ -6,8 +6,9 @@ Non-finite values are caught at the two places they enter a run:
   vectorized `np.isfinite(x).all()` each; a bad step is not shown to the agent, its values
   are zeroed for acting, and it counts towards `optim/nan_count`;
 - the update: the shared optimizer steps (`OnPolicyAgent.gradient_step`, the PPO fast path,
-  `OffPolicyAgent.step_optimizer`) skip a step whose gradient norm is not finite and count
-  it in `agent.nan_count`; `agent.nan_streak` counts updates in a row that skipped.
+  `nets.flat.finite_step` behind `OffPolicyAgent.step_optimizer` and Dreamer) skip a step
+  whose gradient norm is not finite and count it in the agent's `nan_count`; its
+  `nan_streak` counts updates in a row that skipped (both members of `core.agent.Agent`).
 
 After `nan_patience` bad env steps or bad updates in a row the Trainer rolls back to the
 last step checkpoint with every learning rate times `nan_lr_factor`; when that happens more
@@ -16,19 +17,19 @@ than `nan_rollbacks` times the run stops with `NonFiniteError`.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import signal
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import fields, is_dataclass
 from typing import Any
 
 import numpy as np
-import torch
 from gymnasium import spaces
 
+from rlplaybook.core.agent import innermost
 from rlplaybook.core.errors import ConfigError, EnvError, RLPlaybookError
 
 
@@ -58,38 +59,25 @@ def zero_non_finite(obs: Any) -> Any:
     return obs
 
 
-def innermost(agent: Any) -> Any:
-    """The algorithm inside any AgentWrapper chain (where counters must be written)."""
-    while hasattr(agent, "agent") and not hasattr(type(agent), "Config"):
-        agent = agent.agent
-    return agent
-
-
 def scale_learning_rates(agent: Any, factor: float, optimizers: bool = True) -> list[str]:
-    """Multiply every learning rate the agent uses by `factor`: its config fields named
-    `lr` / `*_lr` (on-policy schedules read them every update) and the optimizers it holds
-    (torch optimizers' param groups, FlatAdam's `lr`; not with `optimizers=False`, for a
-    resume, where their state dicts already carry the lowered rates). Returns what changed."""
+    """Multiply every learning rate the agent uses by `factor`: its `learning_rate_fields()`
+    (schedules read them every update) and its `optimizers()` (torch optimizers' param
+    groups, FlatAdam's `lr`; not with `optimizers=False`, for a resume, where their state
+    dicts already carry the lowered rates). Returns what changed."""
     from rlplaybook.nets.flat import FlatAdam
 
-    changed = []
     inner = innermost(agent)
-    config = getattr(inner, "config", None)
-    if is_dataclass(config):
-        for f in fields(config):
-            if f.name == "lr" or f.name.endswith("_lr"):
-                value = getattr(config, f.name)
-                if isinstance(value, float):
-                    setattr(config, f.name, value * factor)
-                    changed.append(f"config.{f.name}")
-    for name, value in vars(inner).items() if optimizers else ():
-        if isinstance(value, FlatAdam):
-            value.lr *= factor
-            changed.append(name)
-        elif isinstance(value, torch.optim.Optimizer):
-            for group in value.param_groups:
+    changed = []
+    for name in inner.learning_rate_fields():
+        setattr(inner.config, name, getattr(inner.config, name) * factor)
+        changed.append(f"config.{name}")
+    for name, optimizer in inner.optimizers().items() if optimizers else ():
+        if isinstance(optimizer, FlatAdam):
+            optimizer.lr *= factor
+        else:
+            for group in optimizer.param_groups:
                 group["lr"] = group["lr"] * factor
-            changed.append(name)
+        changed.append(name)
     return changed
 
 
@@ -224,14 +212,31 @@ def _say(line: str) -> None:
     os.write(2, (line + "\n").encode("utf-8", "replace"))
 
 
+# The one rule for names that become a path component (run directories, sweep trials,
+# video files): `check_name` refuses a bad one, `safe_name` makes one from any text.
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.=-]*")
+_NAME_UNSAFE = re.compile(r"[^A-Za-z0-9_.=-]+")
+NAME_MAX = 128
 
 
 def check_name(value: str, what: str = "run name") -> str:
     """A name that becomes one path component: no separators, no `..`, no leading dot or
     dash, printable ASCII letters, digits and `_ . = -` only, at most 128 characters."""
     if (not isinstance(value, str) or not _NAME.fullmatch(value) or ".." in value
-            or len(value) > 128):
+            or len(value) > NAME_MAX):
         raise ConfigError(f"{what} {value!r} is not allowed: use letters, digits and _ . = - "
-                          f"(no '/', '\\\\', '..', leading '.' or '-'), at most 128 characters")
+                          f"(no '/', '\\\\', '..', leading '.' or '-'), at most {NAME_MAX} characters")
     return value
+
+
+def safe_name(text: str, fill: str = "_") -> str:
+    """`text` as a name `check_name` accepts: each run of other characters becomes `fill`,
+    `..` becomes `.`, what does not start with a letter or digit loses its head, and a name
+    longer than 128 characters keeps its start plus 8 hex digits of a hash of the whole text
+    (so two long names differing only at the end stay apart)."""
+    name = re.sub(r"\.{2,}", ".", _NAME_UNSAFE.sub(fill, text))
+    name = re.sub(r"^[^A-Za-z0-9]+", "", name) or "unnamed"
+    if len(name) > NAME_MAX:
+        digest = hashlib.sha1(text.encode("utf-8", "surrogatepass")).hexdigest()[:8]
+        name = f"{name[:NAME_MAX - 9]}-{digest}"
+    return check_name(name)

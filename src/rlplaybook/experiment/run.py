@@ -12,7 +12,6 @@ import contextlib
 import json
 import os
 import random
-import re
 import sys
 import time
 import warnings
@@ -39,9 +38,10 @@ from rlplaybook.envs.sources import (
 )
 from rlplaybook.experiment.callbacks import Callback, CheckpointCallback, EvalCallback
 from rlplaybook.experiment.checkpoint import atomic_write_text, latest_checkpoint, load_checkpoint
-from rlplaybook.experiment.evaluation import eval_seed, evaluate
+from rlplaybook.experiment.collector import VectorEnvCollector
+from rlplaybook.experiment.evaluation import check_sampled_evaluation, eval_seed, evaluate
 from rlplaybook.experiment.extensions import build_extensions, extension_classes
-from rlplaybook.experiment.guards import scale_learning_rates
+from rlplaybook.experiment.guards import safe_name, scale_learning_rates
 from rlplaybook.experiment.rundir import (
     LOCK_NAME,
     RunLock,
@@ -50,6 +50,7 @@ from rlplaybook.experiment.rundir import (
     remove_temp_files,
 )
 from rlplaybook.experiment.trainer import Trainer, TrainerConfig
+from rlplaybook.experiment.transitions import check_streams
 from rlplaybook.track.logger import STEP_KEY, Logger, strict_json
 
 TOP_LEVEL_KEYS = ("algo", "env")
@@ -155,6 +156,8 @@ def resolve(
     if imports != trainer.env_imports:
         trainer = replace(trainer, env_imports=imports)
     check_env_id(env, trainer.env_imports, trainer.env_python_only)
+    if not trainer.eval_deterministic:
+        check_sampled_evaluation(cls, algo)
     parse_wrappers(trainer.env_wrappers)  # bad entries: ConfigError now, not in a worker
     if python_only:
         warnings.warn(f"rlplaybook: this run's env is {python_only}; config.yaml records it as "
@@ -166,8 +169,11 @@ def resolve(
     sections = {key: validate(apply_overrides(cfg_cls(), section_values[key]))
                 for key, cfg_cls in section_classes.items()}
     spec = RunSpec(algo, env, trainer, agent_cfg, sections)
-    if hasattr(cls, "check_run"):  # cross-section requirements (e.g. a value head needs a bonus)
-        cls.check_run(spec)
+    check_streams(spec)  # cross-section: the reward streams the algorithm learns, the extensions produce
+    if trainer.ray_workers:  # what Ray runners cannot split is refused before anything is written
+        from rlplaybook.distributed.rollouts import check_distributable
+
+        check_distributable(spec)
     return spec
 
 
@@ -193,6 +199,18 @@ def make_train_envs(spec: RunSpec, extensions: Sequence[Any] | None = None) -> A
     return make_vec_env(spec.env, spec.trainer.n_envs, vectorization=spec.trainer.vectorization,
                         wrap=env_wrap(spec, True, extensions), step_timeout=spec.trainer.step_timeout,
                         **env_options(spec.trainer))
+
+
+def make_collector(spec: RunSpec, extensions: Sequence[Any] | None = None,
+                   ray_address: str | None = None) -> Any:
+    """Where the run's experience comes from (experiment/collector.py): the in-process vector
+    env, or `ray_workers` Ray env runners (distributed/, which builds on this module: imported
+    only then) on the local loopback Ray or the cluster at `ray_address` / RAY_ADDRESS."""
+    if spec.trainer.ray_workers:
+        from rlplaybook.distributed.rollouts import RayCollector
+
+        return RayCollector(spec, ray_address)
+    return VectorEnvCollector(make_train_envs(spec, extensions))
 
 
 def make_single_env(spec: RunSpec) -> Any:
@@ -234,13 +252,9 @@ def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
         probe.close()
 
 
-_UNSAFE_NAME = re.compile(r"[^A-Za-z0-9_.-]+")
-
-
 def default_run_dir(spec: RunSpec, root: str = "runs") -> str:
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    env = _UNSAFE_NAME.sub("-", spec.env)
-    return os.path.join(root, f"{spec.algo}-{env}-s{spec.trainer.seed}-{stamp}")
+    return os.path.join(root, safe_name(f"{spec.algo}-{spec.env}-s{spec.trainer.seed}-{stamp}", fill="-"))
 
 
 def _checkpoint_meta(spec: RunSpec) -> dict[str, Any]:
@@ -263,11 +277,13 @@ def train(
     overwrite: bool = False,
     callbacks: Sequence[Callback] = (),
     console: bool = True,
+    ray_address: str | None = None,
 ) -> tuple[dict[str, Any], str]:
     """Train `spec` into a fresh run directory; returns (summary, run_dir).
 
     The directory must be new, empty, or (with `overwrite`) hold a run of ours and nothing
-    else (`rundir.check_target`); it is locked for the run's life."""
+    else (`rundir.check_target`); it is locked for the run's life. `ray_address`: the Ray
+    cluster of a run with `ray_workers` (default: RAY_ADDRESS, else a local loopback Ray)."""
     run_dir = run_dir or default_run_dir(spec)
     replacing = check_target(run_dir, overwrite)
     extensions = build_extensions(spec)
@@ -277,7 +293,7 @@ def train(
     lock = RunLock(run_dir)
     try:
         lock.acquire()
-        envs = make_train_envs(spec, extensions)
+        collector = make_collector(spec, extensions, ray_address)
     except BaseException:
         lock.release()
         if created:  # nothing of the run was written yet: leave no folder behind
@@ -290,9 +306,9 @@ def train(
         logger = Logger.for_run(run_dir, spec.trainer.tensorboard, console=console)
         atomic_write_text(os.path.join(run_dir, "config.yaml"),
                           yaml.safe_dump(spec.to_dict(), sort_keys=False))
-        return _run(spec, agent, envs, logger, run_dir, callbacks, extensions), run_dir
+        return _run(spec, agent, collector, logger, run_dir, callbacks, extensions), run_dir
     finally:
-        envs.close()
+        collector.close()
         lock.release()
 
 
@@ -310,6 +326,7 @@ def resume(
     callbacks: Sequence[Callback] = (),
     console: bool = True,
     allow_config_change: bool = False,
+    ray_address: str | None = None,
 ) -> tuple[dict[str, Any], str]:
     """Continue a run from its latest checkpoint, optionally to a larger step budget.
 
@@ -352,7 +369,7 @@ def resume(
             scale_learning_rates(agent, spec.trainer.nan_lr_factor ** rollbacks, optimizers=False)
         _truncate_metrics(os.path.join(run_dir, "metrics.jsonl"), done,
                           ckpt["trainer"].get("metrics_lines"))
-        envs = make_train_envs(spec, extensions)
+        collector = make_collector(spec, extensions, ray_address)
         try:
             logger = Logger.for_run(run_dir, spec.trainer.tensorboard, console=console, append=True)
             events = {}
@@ -365,10 +382,10 @@ def resume(
                 atomic_write_text(config_path, yaml.safe_dump(spec.to_dict(), sort_keys=False))
             if events:
                 logger.log(events, done)
-            return _run(spec, agent, envs, logger, run_dir, callbacks, extensions,
+            return _run(spec, agent, collector, logger, run_dir, callbacks, extensions,
                         ckpt["trainer"]), run_dir
         finally:
-            envs.close()
+            collector.close()
 
 
 def _config_changes(before: Mapping[str, Any], after: Mapping[str, Any]) -> list[str]:
@@ -412,7 +429,7 @@ def _write_summary(run_dir: str, summary: Mapping[str, Any]) -> None:
     atomic_write_text(os.path.join(run_dir, "summary.json"), text)
 
 
-def _run(spec, agent, envs, logger, run_dir, callbacks, extensions,
+def _run(spec, agent, collector, logger, run_dir, callbacks, extensions,
          trainer_state=None) -> dict[str, Any]:
     trainer_cfg = spec.trainer
     for ext in extensions:
@@ -424,7 +441,7 @@ def _run(spec, agent, envs, logger, run_dir, callbacks, extensions,
         *callbacks,
         CheckpointCallback(trainer_cfg.checkpoint_every),
     ]
-    trainer = Trainer(agent, envs, trainer_cfg, spec.env, logger, run_dir, all_callbacks,
+    trainer = Trainer(agent, collector, trainer_cfg, spec.env, logger, run_dir, all_callbacks,
                       checkpoint_meta=_checkpoint_meta(spec),
                       eval_wrap=env_wrap(spec, False, extensions),
                       eval_observers=eval_observers(extensions))
@@ -438,7 +455,7 @@ def _run(spec, agent, envs, logger, run_dir, callbacks, extensions,
         if not trainer.interrupted:
             trainer.save_checkpoint(final=True, summary=summary)
     finally:
-        envs.close()
+        collector.close()
         logger.close()
     _write_summary(run_dir, summary)
     return summary
@@ -540,12 +557,17 @@ def bind_run_env(run_dir: str, env: Any) -> None:
 
 
 def evaluate_run(run_dir: str, episodes: int | None = None,
-                 checkpoint: str | None = None, env: Any = None) -> dict[str, Any]:
-    """Reload the saved agent and evaluate it greedily on the run's evaluation seeds."""
+                 checkpoint: str | None = None, env: Any = None,
+                 deterministic: bool | None = None) -> dict[str, Any]:
+    """Reload the saved agent and evaluate it on the run's evaluation seeds: greedy or
+    sampled as `deterministic` says (None: as the run's `eval_deterministic`)."""
     spec, agent, ckpt = load_run(run_dir, checkpoint, env)
+    if deterministic is None:
+        deterministic = spec.trainer.eval_deterministic
     extensions = build_extensions(spec)
     result = evaluate(agent, spec.env, episodes or spec.trainer.eval_episodes,
                       seed=eval_seed(spec.trainer.seed), wrap=env_wrap(spec, False, extensions),
-                      observers=eval_observers(extensions), **env_options(spec.trainer))
+                      observers=eval_observers(extensions), deterministic=deterministic,
+                      **env_options(spec.trainer))
     result["time/steps"] = int(ckpt["steps"])
     return result

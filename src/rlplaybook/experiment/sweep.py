@@ -20,7 +20,6 @@ from __future__ import annotations
 import itertools
 import json
 import os
-import re
 import sys
 import time
 import traceback
@@ -29,10 +28,10 @@ from typing import Any
 
 from rlplaybook.core.errors import ConfigError, unknown
 from rlplaybook.experiment.checkpoint import atomic_write_text
+from rlplaybook.experiment.guards import safe_name
 
 BACKENDS = ("local", "ray")
 MANIFEST = "sweep.json"
-_UNSAFE = re.compile(r"[^A-Za-z0-9_.=-]+")
 
 
 def split_values(text: str) -> list[str]:
@@ -72,7 +71,7 @@ def parse_grid(pairs: Sequence[str]) -> dict[str, list[str]]:
 
 def trial_name(overrides: Mapping[str, str], seed: int) -> str:
     parts = [f"{k}={v}" for k, v in overrides.items()] + [f"s{seed}"]
-    return _UNSAFE.sub("_", "-".join(parts))[:200]
+    return safe_name("-".join(parts))
 
 
 def plan_trials(algo: str, env: str, seeds: Sequence[int], grid: Mapping[str, Sequence[str]],
@@ -111,7 +110,7 @@ def run_trial(algo: str, env: str, config_file: str | None, sets: dict[str, Any]
 
 
 def default_sweep_dir(algo: str, env: str, root: str = "sweeps") -> str:
-    return os.path.join(root, f"{algo}-{_UNSAFE.sub('-', env)}-{time.strftime('%Y%m%d-%H%M%S')}")
+    return os.path.join(root, safe_name(f"{algo}-{env}-{time.strftime('%Y%m%d-%H%M%S')}", fill="-"))
 
 
 def _write_manifest(sweep_dir: str, manifest: dict[str, Any]) -> None:

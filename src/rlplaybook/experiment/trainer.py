@@ -1,8 +1,9 @@
-"""The Trainer: the one env loop every algorithm runs in.
+"""The Trainer: the one training loop every algorithm runs in.
 
-It steps the vector env, keeps episode statistics, hands transitions to the agent, asks it
-to update, logs what the update returns, and fires evaluation / checkpoint / stop events on
-env-step boundaries. Algorithms never write any of this themselves.
+It drives a collector (experiment/collector.py: the in-process vector env, or Ray env
+runners), keeps episode statistics, hands transitions to the agent, asks it to update, logs
+what the update returns, guards against NaN/inf, and fires evaluation / checkpoint / stop
+events on env-step boundaries. Algorithms never write any of this themselves.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from rlplaybook.core.agent import Agent, Transition
+from rlplaybook.core.agent import Agent, innermost
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import EnvError
 from rlplaybook.experiment.callbacks import Callback
@@ -29,14 +30,12 @@ from rlplaybook.experiment.checkpoint import (
     save_checkpoint,
     step_checkpoint_name,
 )
+from rlplaybook.experiment.collector import Collector, VectorEnvCollector
 from rlplaybook.experiment.evaluation import eval_seed, evaluate
 from rlplaybook.experiment.guards import (
     NonFiniteError,
     StopSignals,
-    finite_checker,
-    innermost,
     scale_learning_rates,
-    zero_non_finite,
 )
 from rlplaybook.track.logger import Logger
 from rlplaybook.track.progress import Progress
@@ -51,7 +50,10 @@ class TrainerConfig:
     n_envs: int = param(1, "parallel envs in the vector env", min=1, max=4096)
     vectorization: Literal["sync", "async"] = param("sync", "vector env kind (async: subprocesses)")
     eval_every: int = param(0, "env steps between evaluations (0: only the final one)", min=0)
-    eval_episodes: int = param(10, "greedy episodes per evaluation", min=1)
+    eval_episodes: int = param(10, "episodes per evaluation", min=1)
+    eval_deterministic: bool = param(True, "evaluate the greedy action; false: actions sampled from "
+                                     "the policy with a generator seeded from the evaluation seed "
+                                     "(ppo, a2c, reinforce; training is unaffected either way)")
     checkpoint_every: int = param(0, "env steps between checkpoints (0: only the final)", min=0)
     keep_checkpoints: int = param(3, "step checkpoints kept on disk (oldest deleted)", min=1)
     stop_at_return: float | None = param(None, "stop once an evaluation mean reaches this")
@@ -84,13 +86,21 @@ class TrainerConfig:
                                  min=0.0, max=1.0, min_exclusive=True)
     nan_rollbacks: int = param(1, "rollbacks allowed before a non-finite run stops with an error",
                                min=0)
+    ray_workers: int = param(0, "Ray env-runner actors that collect the experience, n_envs/ray_workers "
+                             "envs each (0: the in-process vector env; --ray-workers)", min=0, max=4096)
+    ray_collect_steps: int = param(64, "with ray_workers, off-policy: vector steps each runner collects "
+                                   "per round (on-policy: a rollout of n_steps)", min=1)
+    ray_timeout: float = param(300.0, "seconds a Ray runner may take for one round before it counts "
+                               "as hung and is restarted", min=0.0, min_exclusive=True)
+    ray_restarts: int = param(3, "dead or hung Ray runners restarted (their round dropped and "
+                              "collected again) before the run stops with an error", min=0)
 
 
 class Trainer:
     def __init__(
         self,
         agent: Agent,
-        envs: Any,
+        envs: Any,  # a vector env, or a Collector (experiment/collector.py)
         config: TrainerConfig,
         env_id: str,
         logger: Logger | None = None,
@@ -101,7 +111,8 @@ class Trainer:
         eval_observers: Sequence[Any] = (),
     ) -> None:
         self.agent = agent
-        self.envs = envs
+        self.collector: Collector = envs if hasattr(envs, "collect") else VectorEnvCollector(envs)
+        self.envs = self.collector.envs  # in-process vector env (callbacks set_attr on it), or None
         self.config = config
         self.env_id = env_id
         self.logger = logger or Logger()
@@ -110,7 +121,7 @@ class Trainer:
         self.checkpoint_meta = dict(checkpoint_meta or {})
         self.eval_wrap = eval_wrap  # extensions' wrappers for the evaluation env
         self.eval_observers = list(eval_observers)  # what extensions sum over eval episodes
-        self.n_envs = envs.num_envs
+        self.n_envs = self.collector.n_envs
         self.steps = 0
         self.episodes = 0
         self.recent_returns: deque[float] = deque(maxlen=config.episode_window)
@@ -120,18 +131,16 @@ class Trainer:
         self.wall_offset = 0.0  # wall-clock of earlier sessions when resumed
         self._diagnostics: dict[str, float] = {}
         self._start = time.perf_counter()
-        # in-flight state: the current observation and episode accumulators (checkpointed)
-        self._obs: Any = None
-        self._ep_return = np.zeros(self.n_envs, dtype=np.float64)
-        self._ep_length = np.zeros(self.n_envs, dtype=np.int64)
-        self._env_state: dict[str, Any] | None = None  # loaded, applied when training starts
+        # the collector's state from a checkpoint (env snapshots, observation, episode
+        # accumulators), applied when training starts
+        self._env_state: dict[str, Any] | None = None
         self.env_nan_count = 0  # env steps with NaN/inf rewards or observations
         self.rollbacks = 0
         self.interrupted: str | None = None
 
     # ---- the loop -------------------------------------------------------------------
     def train(self) -> dict[str, Any]:
-        cfg, agent, envs = self.config, self.agent, self.envs
+        cfg, agent, collector = self.config, self.agent, self.collector
         torch.set_num_threads(cfg.torch_threads)
         per_episode = getattr(agent, "per_episode_logging", False)
         self._start = time.perf_counter()
@@ -142,63 +151,59 @@ class Trainer:
         next_event = self._next_event()
         episode_cbs = [cb for cb in self.callbacks
                        if type(cb).on_episodes is not Callback.on_episodes]
-        obs_ok = finite_checker(envs.single_observation_space)
         self._start_envs()
-        obs, ep_return, ep_length = self._obs, self._ep_return, self._ep_length
         bad_env_steps = 0  # in a row
         with StopSignals(self._on_signal, cfg.step_timeout, lambda: self.steps, self.run_dir) as stop:
             while self.steps < cfg.total_steps and self.stop_reason is None:
-                action = agent.act(obs)
                 stop.step_at = self.steps  # a stop signal bounds a step that hangs (step_timeout)
-                try:
-                    next_obs, reward, terminated, truncated, info = envs.step(action)
+                try:  # one vector step in process, or one round of every Ray runner
+                    batch = collector.collect(agent)
                 except EnvError as exc:
                     raise EnvError(f"{exc} (trainer step {self.steps})") from exc.__cause__
-                done = terminated | truncated
-                any_done = done.any()
-                real_next = _with_final_obs(next_obs, info, done) if any_done else next_obs
-                self.steps += self.n_envs
-                if np.isfinite(reward).all() and (obs_ok is None or obs_ok(real_next)):
-                    bad_env_steps = 0
-                    agent.observe(Transition(obs, action, reward, real_next, terminated, truncated,
-                                             info))
-                else:  # not shown to the agent; zeroed so acting can go on
-                    bad_env_steps += 1
-                    self.env_nan_count += 1
-                    reward = np.nan_to_num(reward, nan=0.0, posinf=0.0, neginf=0.0)
-                    next_obs = zero_non_finite(next_obs)
-                ep_return += reward
-                ep_length += 1
-                if any_done:
-                    for i in np.flatnonzero(done):
-                        self._episode_done(float(ep_return[i]), int(ep_length[i]), per_episode)
-                    for cb in episode_cbs:
-                        cb.on_episodes(self, done, info, ep_return[done], ep_length[done])
-                    ep_return[done] = 0.0
-                    ep_length[done] = 0
-                    progress.update(self.steps, self.recent_returns[-1])
-                metrics = agent.update() if bad_env_steps == 0 else None
-                if metrics is not None:
-                    if per_episode:  # tabular: diagnostics ride along with the next episode line
-                        self._diagnostics = metrics
+                rolled_back = False
+                for item in batch:
+                    self.steps += item.steps
+                    if item.nonfinite:  # not shown to the agent (the collector zeroed it)
+                        bad_env_steps += item.nonfinite
+                        self.env_nan_count += item.nonfinite
                     else:
-                        self._log_update(metrics)
-                        progress.update(self.steps)
-                obs = next_obs
-                if bad_env_steps >= cfg.nan_patience or getattr(agent, "nan_streak", 0) >= cfg.nan_patience:
-                    self._roll_back(bad_env_steps)
-                    obs, ep_return, ep_length = self._obs, self._ep_return, self._ep_length
-                    bad_env_steps = 0
+                        bad_env_steps = 0
+                    if item.transition is not None:
+                        agent.observe(item.transition)
+                    elif item.rollout is not None:  # collected and observed by a remote runner
+                        agent.observe_rollout(item.rollout)
+                    if len(item.returns):
+                        for ret, length in zip(item.returns, item.lengths):
+                            self._episode_done(float(ret), int(length), per_episode)
+                        if item.done is not None:
+                            for cb in episode_cbs:
+                                cb.on_episodes(self, item.done, item.info, item.returns, item.lengths)
+                        progress.update(self.steps, self.recent_returns[-1])
+                    if item.metrics:
+                        self.logger.log(item.metrics, self.steps)
+                    observed = item.transition is not None or item.rollout is not None
+                    metrics = agent.update() if observed else None
+                    if metrics is not None:
+                        if per_episode:  # tabular: diagnostics ride along with the next episode line
+                            self._diagnostics = metrics
+                        else:
+                            self._log_update(metrics)
+                            progress.update(self.steps)
+                    nan_streak = getattr(agent, "nan_streak", 0)
+                    if bad_env_steps >= cfg.nan_patience or nan_streak >= cfg.nan_patience:
+                        self._roll_back(bad_env_steps)
+                        bad_env_steps = 0
+                        rolled_back = True
+                        break
+                if rolled_back:
                     for cb in self.callbacks:
                         cb.on_start(self)
                     next_event = self._next_event()
                     continue
-                if self.steps >= next_event:
-                    self._obs = obs  # what a checkpoint taken now must resume from
+                if self.steps >= next_event:  # between two collect calls: the collector's state is whole
                     for cb in self.callbacks:
                         cb.on_steps(self)
                     next_event = self._next_event()
-            self._obs = obs
         progress.close()
         if self.interrupted:
             path = self.save_checkpoint()
@@ -217,22 +222,13 @@ class Trainer:
         self.stop_reason = self.stop_reason or f"interrupted by {name}"
 
     def _start_envs(self) -> None:
-        """Reset the envs; a resumed or rolled-back run then puts back each env's saved
-        state and the observation it was about to act on."""
-        obs, _ = self.envs.reset(seed=self.config.seed + self.steps)
+        """Start the collector: reset its envs; a resumed or rolled-back run then puts back
+        each env's saved state and the observation it was about to act on."""
         state, self._env_state = self._env_state, None
-        if state is not None and state.get("snapshots") is not None:
-            self.envs.call("restore_snapshot", state["snapshots"])
-            self._obs = _to_numpy(state["obs"])
-            self._ep_return[:] = np.asarray(state["ep_return"])
-            self._ep_length[:] = np.asarray(state["ep_length"])
-            return
-        if state is not None:
-            print(f"rlplaybook: approximate resume, envs restarted with new seeds: "
-                  f"{state.get('refused')}", file=sys.stderr, flush=True)
-        self._obs = obs
-        self._ep_return[:] = 0.0
-        self._ep_length[:] = 0
+        refused = self.collector.start(self.config.seed + self.steps, state)
+        if refused is not None:
+            print(f"rlplaybook: approximate resume, envs restarted with new seeds: {refused}",
+                  file=sys.stderr, flush=True)
 
     def _roll_back(self, bad_env_steps: int) -> None:
         cfg = self.config
@@ -253,11 +249,9 @@ class Trainer:
         self.agent.load_state_dict(ckpt["agent"])
         self.load_state_dict(ckpt["trainer"])
         self.rollbacks = rollbacks + 1  # the checkpoint predates this rollback
-        inner = innermost(self.agent)
-        if hasattr(inner, "nan_streak"):
-            inner.nan_streak = 0  # a fresh start from the checkpoint
+        innermost(self.agent).nan_streak = 0  # a fresh start from the checkpoint
         changed = scale_learning_rates(self.agent, cfg.nan_lr_factor)
-        self.env_nan_count = nan_total - getattr(self.agent, "nan_count", 0)
+        self.env_nan_count = nan_total - self.agent.nan_count
         self._start_envs()
         self.logger.log({"optim/nan_count": self.nan_count(), "optim/rollbacks": self.rollbacks,
                          "optim/lr_factor": cfg.nan_lr_factor ** self.rollbacks}, self.steps)
@@ -267,7 +261,7 @@ class Trainer:
 
     def nan_count(self) -> int:
         """optim/nan_count: skipped env steps plus skipped optimizer steps."""
-        return self.env_nan_count + int(getattr(self.agent, "nan_count", 0))
+        return self.env_nan_count + int(self.agent.nan_count)
 
     # ---- bookkeeping ----------------------------------------------------------------
     def _episode_done(self, ret: float, length: int, per_episode: bool) -> None:
@@ -311,7 +305,8 @@ class Trainer:
 
         result = evaluate(self.agent, self.env_id, episodes or self.config.eval_episodes,
                           seed=eval_seed(self.config.seed), wrap=self.eval_wrap,
-                          observers=self.eval_observers, **env_options(self.config))
+                          observers=self.eval_observers, deterministic=self.config.eval_deterministic,
+                          **env_options(self.config))
         result["time/wall_clock"] = self.wall_clock()
         self.last_eval = result
         self.logger.log(result, self.steps)
@@ -335,20 +330,10 @@ class Trainer:
             "metrics_lines": self.logger.jsonl_lines,  # resume cuts metrics.jsonl back to these
             "last_eval": (None if self.last_eval is None else  # the summary's eval/ part
                           {k: v for k, v in self.last_eval.items() if not k.startswith("time/")}),
-            "env": self._env_snapshot(),
+            "env": self.collector.state_dict(),  # env snapshots, obs, accumulators
             "callbacks": {cb.state_key: cb.state_dict() for cb in self.callbacks if cb.state_key},
         }
         return state
-
-    def _env_snapshot(self) -> dict[str, Any]:
-        if self._obs is None:
-            return {"snapshots": None, "refused": "the envs were never started"}
-        snaps = list(self.envs.call("snapshot")) if hasattr(self.envs, "call") else []
-        refused = [s["refused"] for s in snaps if "refused" in s]
-        if refused or len(snaps) != self.n_envs:
-            return {"snapshots": None, "refused": "; ".join(refused) or "not an EnvSlot vector env"}
-        return {"snapshots": [s["state"] for s in snaps], "obs": self._obs,
-                "ep_return": self._ep_return.copy(), "ep_length": self._ep_length.copy()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.steps = int(state["steps"])
@@ -401,6 +386,7 @@ class Trainer:
         if self.last_eval is not None:
             out.update({k: v for k, v in self.last_eval.items() if k.startswith("eval/")})
         out.update(self.episode_stats())
+        out.update(self.collector.summary())
         out.update({
             "time/steps": self.steps,
             "time/wall_clock": self.wall_clock(),
@@ -410,30 +396,6 @@ class Trainer:
         if self.stop_reason:
             out["stop_reason"] = self.stop_reason
         return out
-
-
-def _with_final_obs(next_obs: Any, info: dict, done: np.ndarray) -> Any:
-    """Put the true final observations (SAME_STEP autoreset) where episodes ended."""
-    final = info.get("final_obs")
-    if final is None:
-        return next_obs
-    if isinstance(next_obs, dict):
-        out = {k: v.copy() for k, v in next_obs.items()}
-        for i in np.flatnonzero(done):
-            for k in out:
-                out[k][i] = final[i][k]
-        return out
-    out = next_obs.copy()
-    for i in np.flatnonzero(done):
-        out[i] = final[i]
-    return out
-
-
-
-def _to_numpy(obs: Any) -> Any:
-    if isinstance(obs, dict):
-        return {k: _to_numpy(v) for k, v in obs.items()}
-    return obs.numpy().copy() if isinstance(obs, torch.Tensor) else np.array(obs)
 
 
 def _numpy_global_state() -> dict[str, Any]:
@@ -452,3 +414,16 @@ def _numpy_global_from(state: dict[str, Any]) -> tuple:
 def _python_rng_from(state: Any) -> tuple:
     version, internal, gauss = state
     return int(version), tuple(int(x) for x in internal), gauss
+
+
+def global_rng_state() -> dict[str, Any]:
+    """torch's, numpy's and Python's global RNG states as checkpointable plain data (a Ray
+    env runner's, which a SAC policy samples from; the Trainer's own are in its state_dict)."""
+    return {"torch_rng": torch.get_rng_state(), "numpy_rng": _numpy_global_state(),
+            "python_rng": random.getstate()}
+
+
+def set_global_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch_rng"])
+    np.random.set_state(_numpy_global_from(state["numpy_rng"]))
+    random.setstate(_python_rng_from(state["python_rng"]))

@@ -14,24 +14,25 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import re
 import warnings
 from typing import Any
 
 VIDEO_DIR = "videos"  # under the run directory; the report embeds the newest video there
-_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
 def record_videos(run_dir: str, out_dir: str | None = None, episodes: int = 1,
-                  checkpoint: str | None = None, env: Any = None) -> dict[str, Any]:
-    """Record `episodes` greedy episodes of the run's agent; returns the files written and
-    the recorded episodes' returns (`video/...`)."""
+                  checkpoint: str | None = None, env: Any = None,
+                  deterministic: bool | None = None) -> dict[str, Any]:
+    """Record `episodes` evaluation episodes of the run's agent, greedy or sampled as
+    `deterministic` says (None: the run's `eval_deterministic`); returns the files written
+    and the recorded episodes' returns (`video/...`)."""
     import gymnasium as gym
 
     from rlplaybook.core.errors import ConfigError, EnvError
     from rlplaybook.envs.make import make_env
     from rlplaybook.envs.sources import env_options
     from rlplaybook.experiment.evaluation import eval_seed, evaluate
+    from rlplaybook.experiment.guards import safe_name
     from rlplaybook.experiment.run import env_wrap, load_run
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -56,7 +57,7 @@ def record_videos(run_dir: str, out_dir: str | None = None, episodes: int = 1,
 
     out_dir = out_dir or os.path.join(run_dir, VIDEO_DIR)
     os.makedirs(out_dir, exist_ok=True)
-    prefix = _UNSAFE.sub("-", f"{spec.algo}-{spec.env}-step{int(ckpt['steps'])}")
+    prefix = safe_name(f"{spec.algo}-{spec.env}-step{int(ckpt['steps'])}", fill="-")
     extension_wrap = env_wrap(spec, False)
 
     def wrap(env: Any, index: int) -> Any:
@@ -70,7 +71,9 @@ def record_videos(run_dir: str, out_dir: str | None = None, episodes: int = 1,
         warnings.filterwarnings("ignore", message=".*Overwriting existing videos.*")
         try:
             result = evaluate(agent, spec.env, episodes, seed=eval_seed(trainer.seed), max_parallel=1,
-                              wrap=wrap, prefix="video", **options)
+                              wrap=wrap, prefix="video", deterministic=(
+                                  trainer.eval_deterministic if deterministic is None else deterministic),
+                              **options)
         except gym.error.DependencyNotInstalled as exc:  # e.g. pygame, drawn at the first frame
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise EnvError(f"env {spec.env!r} cannot render frames here: {first} "

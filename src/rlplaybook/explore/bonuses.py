@@ -1,4 +1,4 @@
-"""Intrinsic rewards (seed §"Exploration Strategies & Intrinsic Motivation" 3.1-3.3).
+"""Intrinsic rewards: counts, SimHash, pseudo-counts, ICM and RND (docs/exploration.md).
 
 Every bonus maps a batch of transitions (s, a, s') to raw intrinsic rewards r_int(s'),
 the novelty of the state arrived in, and may learn from the transitions it saw:
@@ -196,7 +196,7 @@ class SimHashBonus(CountBonus):
 # ---- pseudo-counts ------------------------------------------------------------------------
 def pseudo_count(log_rho: np.ndarray, log_rho_next: np.ndarray) -> np.ndarray:
     """N^(x) = rho (1 - rho') / (rho' - rho), from log-densities before and after one update
-    on x (seed §3.1). Written as (1 - rho') / (rho'/rho - 1) so tiny densities stay exact;
+    on x (Bellemare et al. 2016). Written as (1 - rho') / (rho'/rho - 1) so tiny densities stay exact;
     a model that did not gain density on x (rho' <= rho) gets N^ = inf (no bonus)."""
     gain = np.expm1(log_rho_next - log_rho)  # rho'/rho - 1
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -3,7 +3,9 @@
     rlplaybook train dqn --env rlplaybook/DeepSea-v0 --set bonus=count --set bonus_beta=0.1
 
 Training transitions reach the agent with r = r_ext + beta_t clip(r_int / sigma, 0, c)
-(`explore.wrapper`); evaluation never sees the bonus (acting is untouched). With
+(`explore.wrapper.BonusTransform`, the `bonus` stage of the transition pipeline), or with
+the bonus as the `reward_int` stream for an agent that learns it (PPO int_value_head=true);
+evaluation never sees the bonus (acting is untouched). With
 `visit_heatmap=true` a grid-like env's state visits are drawn to RUN_DIR/visits.png. With
 `param_noise=true` PPO collects each rollout with adaptively perturbed policy weights
 (`explore.param_noise`).
@@ -14,12 +16,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from rlplaybook.core.agent import innermost
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError
+from rlplaybook.core.streams import learned_streams
 from rlplaybook.experiment.callbacks import Callback
 from rlplaybook.experiment.extensions import Extension
-
-BONUSES = ("none", "count", "simhash", "pseudocount", "icm", "rnd")
+from rlplaybook.experiment.transitions import add_transform, wrap_inside
 
 
 @dataclass
@@ -79,9 +82,9 @@ class HeatmapCallback(Callback):
     def on_end(self, trainer: Any) -> None:
         from rlplaybook.explore.heatmap import save_heatmap
 
-        wrapper = self.holder.wrapper
-        if trainer.run_dir is not None and wrapper is not None and wrapper.visits is not None:
-            save_heatmap(wrapper.visits, wrapper.grid_shape, f"{trainer.run_dir}/visits.png",
+        stage = self.holder.transform
+        if trainer.run_dir is not None and stage is not None and stage.visits is not None:
+            save_heatmap(stage.visits, stage.grid_shape, f"{trainer.run_dir}/visits.png",
                          title=f"state visits, {trainer.env_id}, {trainer.steps} steps")
 
 
@@ -93,14 +96,18 @@ class BonusExtension(Extension):
     def enabled(cls, config: BonusConfig) -> bool:
         return config.bonus != "none" or config.visit_heatmap or config.param_noise
 
+    @classmethod
+    def produces(cls, config: BonusConfig) -> frozenset[str]:
+        return frozenset({"reward_int"}) if config.bonus != "none" else frozenset()
+
     def __init__(self, config: BonusConfig, spec: Any) -> None:
         super().__init__(config, spec)
-        self.wrapper = None
+        self.transform = None
 
     def wrap_agent(self, agent: Any, obs_space: Any, action_space: Any) -> Any:
         from rlplaybook.explore.bonuses import make_bonus
         from rlplaybook.explore.heatmap import grid_cells
-        from rlplaybook.explore.wrapper import BonusAgent
+        from rlplaybook.explore.wrapper import BonusTransform
 
         c, trainer = self.config, self.spec.trainer
         if c.bonus in ("icm", "rnd") and c.bonus_buffer_size < trainer.n_envs:
@@ -111,12 +118,14 @@ class BonusExtension(Extension):
             cells = grid_cells(self.spec.env, trainer.env_kwargs, obs_space)
         if c.bonus != "none" or c.visit_heatmap:
             bonus = None if c.bonus == "none" else make_bonus(c, obs_space, action_space, trainer.seed + 7)
-            agent = self.wrapper = BonusAgent(agent, bonus, c, trainer.total_steps, cells)
-        if c.param_noise:
+            separate = "reward_int" in learned_streams(innermost(agent))
+            self.transform = BonusTransform(bonus, c, trainer.total_steps, cells, separate)
+            agent = add_transform(agent, self.transform)
+        if c.param_noise:  # changes acting, not the transitions: an agent wrapper
             from rlplaybook.explore.param_noise import ParamNoiseAgent
 
-            agent = ParamNoiseAgent(agent, c.param_noise_std, c.param_noise_delta, c.param_noise_adapt,
-                                    trainer.seed + 11)
+            agent = wrap_inside(agent, lambda inner: ParamNoiseAgent(
+                inner, c.param_noise_std, c.param_noise_delta, c.param_noise_adapt, trainer.seed + 11))
         return agent
 
     def callbacks(self) -> list[Callback]:

@@ -1,4 +1,4 @@
-"""State-visit heatmaps for grid-like envs (seed: "plot state-visit heatmaps / pseudo-counts")."""
+"""State-visit heatmaps for grid-like envs: where exploration went (docs/exploration.md)."""
 
 from __future__ import annotations
 

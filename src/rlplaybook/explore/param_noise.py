@@ -1,5 +1,5 @@
-"""Parameter-space noise for policy gradients (Plappert et al. 2018; seed cookbook row
-"NoisyNets / Param noise": "inject noise in weights, not actions").
+"""Parameter-space noise for policy gradients (Plappert et al. 2018, "Parameter Space Noise
+for Exploration": inject noise in the weights, not the actions; docs/exploration.md).
 
 Each rollout is collected by a perturbed copy of the policy, theta~ = theta + sigma eps,
 eps ~ N(0, I) on the actor's weights and biases (not the critic, not a Gaussian's log-std), so
@@ -22,10 +22,9 @@ import copy
 import math
 from typing import Any
 
-import numpy as np
 import torch
 
-from rlplaybook.core.agent import AgentWrapper
+from rlplaybook.core.agent import AgentWrapper, BehaviourPolicyAgent, innermost
 from rlplaybook.core.errors import ConfigError
 from rlplaybook.nets.distributions import Categorical, DiagGaussian
 
@@ -46,34 +45,28 @@ def policy_distance(clean, perturbed) -> float:
                       f"{type(clean).__name__} policy")
 
 
-def innermost(agent: Any) -> Any:
-    while isinstance(agent, AgentWrapper):
-        agent = agent.agent
-    return agent
-
-
 class ParamNoiseAgent(AgentWrapper):
     def __init__(self, agent: Any, sigma: float, delta: float, alpha: float, seed: int) -> None:
         super().__init__(agent)
         base = innermost(agent)
-        net = getattr(base, "net", None)
-        # PPO's ratio corrects for acting with theta~; A2C's plain gradient would not
-        if getattr(base, "name", None) != "ppo" or base.recurrent:
+        if not isinstance(base, BehaviourPolicyAgent):
             raise ConfigError(f"param_noise=true needs a feed-forward PPO policy (allowed: ppo with "
                               f"recurrent=false), got {getattr(base, 'name', type(base).__name__)}")
+        net = base.net
         self.base, self.delta, self.alpha = base, float(delta), float(alpha)
         self.sigma = float(sigma)
         self.distance = math.nan
         self.generator = torch.Generator().manual_seed(int(seed))
         self.perturbed = copy.deepcopy(net)
         self.perturbed.act_rng = net.act_rng  # one sampling stream, the checkpointed one
+        # PPO's ratio corrects for acting with theta~; A2C's plain gradient would not (refused here)
+        base.set_behaviour_policy(self.perturbed)
         # the policy's own layers; a shared trunk also feeds V(s), so then only the head moves
         modules = [net.action_head] if net.shared else [net.actor_encoder, net.action_head]
         noisy = {id(p) for m in modules for name, p in m.named_parameters() if not name.endswith("log_std")}
         self.pairs = [(p, q) for p, q in zip(net.parameters(), self.perturbed.parameters())]
         self.noisy = [id(p) in noisy for p, _ in self.pairs]
         self.resample()
-        base.behaviour_net = self.perturbed
 
     @torch.no_grad()
     def resample(self) -> None:
@@ -91,11 +84,8 @@ class ParamNoiseAgent(AgentWrapper):
         return policy_distance(clean, perturbed)
 
     def update(self) -> dict[str, float] | None:
-        buffer = self.base.buffer
-        if buffer.full:  # the rollout the perturbed policy collected, before theta moves
-            n = buffer.n_steps * buffer.n_envs
-            obs = buffer.obs.reshape(n, *buffer.obs.shape[2:]) if isinstance(buffer.obs, np.ndarray) else {
-                k: v.reshape(n, *v.shape[2:]) for k, v in buffer.obs.items()}
+        obs = self.base.rollout_observations()
+        if obs is not None:  # the rollout the perturbed policy collected, before theta moves
             self.distance = self.measure(obs)
         metrics = self.agent.update()
         if metrics is None:

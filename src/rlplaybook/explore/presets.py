@@ -1,4 +1,4 @@
-"""The exploration cookbook's rows as named presets (seed §"Exploration Cookbook"): YAML files
+"""The exploration cookbook's rows as named presets (docs/exploration.md, "Cookbook presets"): YAML files
 in `rlplaybook/presets/exploration/`, each one row's starter settings, used as a config layer:
 
     rlplaybook train dqn --env rlplaybook/DeepSea-v0 --config "$(python -c \

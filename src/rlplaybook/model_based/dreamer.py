@@ -1,6 +1,6 @@
 """Dreamer: learn a latent world model from pixels, then train an actor-critic inside it
-(Hafner et al. 2020, "Dream to Control"; KL balancing from DreamerV2), seed §"Latent World
-Models (Dreamer-style)" and the Dreamer row of "Choosing a Model-Based Method".
+(Hafner et al. 2020, "Dream to Control"; KL balancing from DreamerV2, Hafner et al. 2021;
+docs/dreamer.md).
 
 Acting: the RSSM filters each frame into a latent state s_t = (h_t, z_t) (posterior), the
 actor maps s_t to a = clip(u, -1, 1), u ~ N(tanh(mu(s_t)), sigma(s_t)). Every `train_every` env steps,
@@ -36,11 +36,11 @@ from torch import nn
 from torch.distributions import Normal
 from torch.nn import functional as F
 
-from rlplaybook.algos.off_policy import UnitBox
-from rlplaybook.core.agent import Transition
+from rlplaybook.core.agent import AgentBase, Transition
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError, EnvError
 from rlplaybook.core.returns import lambda_returns
+from rlplaybook.core.spaces import UnitBox
 from rlplaybook.envs.wrappers import channel_axis, is_image_space
 from rlplaybook.model_based.rssm import (
     RSSM,
@@ -201,7 +201,7 @@ def frozen(*modules: nn.Module) -> Iterator[None]:
 
 
 # ---- the agent ---------------------------------------------------------------------------
-class Dreamer:
+class Dreamer(AgentBase):
     name = "dreamer"
     Config = DreamerConfig
     trainer_defaults: dict[str, Any] = {"n_envs": 1, "total_steps": 100_000}
@@ -265,6 +265,8 @@ class Dreamer:
         self._pretrained = False
         self.next_log = c.log_every
         self._stats: list[dict[str, torch.Tensor]] = []
+        self.nan_count = 0  # optimizer steps skipped for a non-finite gradient
+        self.nan_streak = 0  # training rounds in a row that skipped one
         # the acting filter: latent state, previous (unit) action, episode-start flags
         self._state = self.rssm.initial(n_envs)
         self._prev_action = torch.zeros(n_envs, action_dim)
@@ -335,12 +337,14 @@ class Dreamer:
         if self.pending_steps < c.train_every:
             return None
         log_now = self.steps >= self.next_log
+        skipped_before = self.nan_count
         while self.pending_steps >= c.train_every:
             self.pending_steps -= c.train_every
             stats = self.train_step(self.replay.sample(c.batch_size, c.sequence_length))
             self.gradient_steps += 1
             if log_now:
                 self._stats.append(stats)
+        self.nan_streak = self.nan_streak + 1 if self.nan_count > skipped_before else 0
         if not log_now:
             return None
         self.next_log = (self.steps // c.log_every + 1) * c.log_every
@@ -411,13 +415,9 @@ class Dreamer:
             "dreamer/imagined_reward": imagined_rewards.detach().mean(),
         }
 
-    @staticmethod
-    def step(optimizer, loss: torch.Tensor, clip: float) -> None:
-        optimizer.zero_grad()
-        loss.backward()
-        if clip > 0:
-            optimizer.clip_grad_norm(clip)
-        optimizer.step()
+    def step(self, optimizer, loss: torch.Tensor, clip: float) -> None:
+        if not optimizer.step_if_finite(loss, clip):
+            self.nan_count += 1  # a NaN/inf gradient: skipped and counted (optim/nan_count)
 
     def flush_metrics(self) -> dict[str, float]:
         metrics = {key: float(torch.stack([s[key] for s in self._stats]).mean()) for key in self._stats[0]}
@@ -434,6 +434,10 @@ class Dreamer:
     checkpointed = ("world_model", "actor", "critic", "critic_slow",
                     "model_optimizer", "actor_optimizer", "critic_optimizer")
 
+    def optimizers(self) -> dict[str, Any]:
+        return {"model_optimizer": self.model_optimizer, "actor_optimizer": self.actor_optimizer,
+                "critic_optimizer": self.critic_optimizer}
+
     def state_dict(self) -> dict[str, Any]:
         state: dict[str, Any] = {name: getattr(self, name).state_dict() for name in self.checkpointed}
         state.update({
@@ -443,6 +447,7 @@ class Dreamer:
             "pending_steps": self.pending_steps,
             "pretrained": self._pretrained,
             "next_log": self.next_log,
+            "nan_count": self.nan_count,
             "replay": self.replay.state_dict(self.config.replay_in_checkpoint),
         })
         return state
@@ -454,6 +459,7 @@ class Dreamer:
         self.steps, self.gradient_steps = int(state["steps"]), int(state["gradient_steps"])
         self.pending_steps, self.next_log = int(state["pending_steps"]), int(state["next_log"])
         self._pretrained = bool(state["pretrained"])
+        self.nan_count = int(state.get("nan_count", 0))
         self.replay.load_state_dict(state["replay"])
         # a resumed run restarts its envs: every stream opens a new episode
         self._opening = np.ones(self.n_envs, dtype=bool)

@@ -1,5 +1,5 @@
-"""Probabilistic dynamics-and-reward ensemble (seed §"Model-Based RL & World Models" 1 and 5;
-Chua et al. 2018, PETS).
+"""Probabilistic dynamics-and-reward ensemble (Chua et al. 2018, PETS;
+docs/model_based.md).
 
 E members, each a Gaussian over the normalized target y = [s' - s, r] given x = [s, a]:
     p_i(y | x) = N(mu_i(x), diag(exp(logvar_i(x))))

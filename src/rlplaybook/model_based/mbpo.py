@@ -1,5 +1,5 @@
-"""MBPO / Dyna: SAC trained on real transitions mixed with short model rollouts (seed
-§"Model value expansion & Dyna", §"Choosing a Model-Based Method": MBPO; Janner et al. 2019).
+"""MBPO / Dyna: SAC trained on real transitions mixed with short model rollouts (Janner
+et al. 2019; Dyna: Sutton 1991; docs/model_based.md).
 
     collect `learning_starts` env steps with uniform random actions
     every `model_refresh_every` env steps:
@@ -58,6 +58,7 @@ class MBPO(SAC):
     name = "mbpo"
     Config = MBPOConfig
     trainer_defaults: dict[str, Any] = {"n_envs": 1, "total_steps": 20_000}
+    reward_streams = frozenset({"reward"})  # its update has no cost critic (SAC's cost_critic refused)
     checkpointed = SAC.checkpointed + ("model", "model_optimizer", "imagined_obs", "imagined_actions",
                                        "imagined_rewards", "imagined_next_obs")
     probe_settings: dict[str, Any] = {**SAC.probe_settings, "model_hidden_sizes": (32, 32),

@@ -1,5 +1,5 @@
-"""Model-predictive control with a learned probabilistic ensemble (PETS-style; seed §"MPC with
-CEM (Pseudo-code)", §"Choosing a Model-Based Method": MPC + CEM; Chua et al. 2018).
+"""Model-predictive control with a learned probabilistic ensemble (PETS-style;
+Chua et al. 2018; docs/model_based.md).
 
     collect `random_steps` env steps with uniform random actions
     loop:
@@ -28,11 +28,12 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from rlplaybook.algos.off_policy import UnitBox, check_continuous
+from rlplaybook.algos.off_policy import check_continuous
 from rlplaybook.buffers.replay import ReplayBuffer
-from rlplaybook.core.agent import Transition
+from rlplaybook.core.agent import AgentBase, Transition
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import EnvError, unknown
+from rlplaybook.core.spaces import UnitBox
 from rlplaybook.model_based.ensemble import EnsembleConfig, ProbabilisticEnsemble, fit_ensemble, replay_arrays
 from rlplaybook.model_based.planners import Planner, PlannerConfig
 from rlplaybook.nets.mlp import MLP
@@ -87,7 +88,7 @@ class MPCConfig(EnsembleConfig, PlannerConfig):
         self.check_planner()
 
 
-class MPC:
+class MPC(AgentBase):
     name = "mpc"
     Config = MPCConfig
     trainer_defaults: dict[str, Any] = {"n_envs": 1, "total_steps": 10_000}
@@ -170,7 +171,7 @@ class MPC:
                 r = self.known_reward(s, unit_to_env(self.box, a))
             total += discount * (r - c.disagreement_penalty * sigma if penalize else r)
             s, discount = s_next, discount * c.gamma
-        if self.value is not None:  # value tail gamma^H V(s_H), seed §Planning
+        if self.value is not None:  # value tail gamma^H V(s_H) (as in Lowrey et al. 2019, POLO)
             total += discount * self.value(s).squeeze(-1)
         return total.mean(0).reshape(B, N)
 
@@ -250,6 +251,10 @@ class MPC:
         return float(loss)
 
     # ---- persistence ------------------------------------------------------------------
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"model_optimizer": self.model_optimizer,
+                **({"value_optimizer": self.value_optimizer} if self.value_optimizer is not None else {})}
+
     def state_dict(self) -> dict[str, Any]:
         state = {"model": self.model.state_dict(), "model_optimizer": self.model_optimizer.state_dict(),
                  "rng": self.rng.bit_generator.state, "generator": self.generator.get_state(),

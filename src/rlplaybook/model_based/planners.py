@@ -1,5 +1,5 @@
-"""Shooting planners over action sequences (seed §"MPC with CEM (Pseudo-code)", §"Planning:
-shooting & MPC"): CEM, MPPI and random shooting, batched over B states and N candidates.
+"""Shooting planners over action sequences (Chua et al. 2018; Williams et al. 2017
+for MPPI; docs/model_based.md): CEM, MPPI and random shooting, batched over B states and N candidates.
 
 Every planner maximizes J(a_{0:H-1}) given by a score function that takes candidates
 [B, N, H, A] in the unit box [-1, 1] and returns scores [B, N] (the MPC agent's score rolls

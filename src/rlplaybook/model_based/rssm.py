@@ -1,5 +1,5 @@
-"""Recurrent state-space model (RSSM; Hafner et al. 2019, PlaNet / Dreamer), seed §"Latent
-World Models (Dreamer-style)".
+"""Recurrent state-space model (RSSM; Hafner et al. 2019, PlaNet / Dreamer;
+docs/dreamer.md).
 
 The latent state s_t = (h_t, z_t) has a deterministic part h (a GRU) and a stochastic part z
 (a diagonal Gaussian, Dreamer-V1's choice: reparameterised samples let the actor's gradient

@@ -3,6 +3,7 @@ actor-critic used by PPO / A2C."""
 
 from rlplaybook.nets.cnn import NatureCNN
 from rlplaybook.nets.distributions import (
+    Bernoulli,
     Categorical,
     DiagGaussian,
     MultiCategorical,
@@ -19,6 +20,7 @@ __all__ = [
     "VALUE_GAIN",
     "ActResult",
     "ActorCritic",
+    "Bernoulli",
     "Categorical",
     "DiagGaussian",
     "Encoder",

@@ -2,7 +2,8 @@
 
 Plain classes over tensors rather than torch.distributions: no argument validation and no
 lazy-property machinery on the per-step path. All take a batch: log_prob and entropy return
-[B] (summed over action dimensions).
+[B] (summed over action dimensions). `sample(generator)` draws from torch's global RNG, or
+from `generator` when given (sampled evaluation, which must leave training's RNG alone).
 """
 
 from __future__ import annotations
@@ -38,10 +39,10 @@ class Categorical:
     def probs(self) -> torch.Tensor:
         return self.logits.exp()
 
-    def sample(self) -> torch.Tensor:
+    def sample(self, generator: torch.Generator | None = None) -> torch.Tensor:
         # Gumbel-max in its exponential form: argmax_i p_i / E_i with E_i ~ Exp(1); torch's
         # exponential_ never returns 0, so a masked p_i = 0 can never become 0/0 = nan
-        noise = torch.empty_like(self.logits).exponential_()
+        noise = torch.empty_like(self.logits).exponential_(generator=generator)
         return (self.logits.exp() / noise).argmax(-1)
 
     def log_prob(self, actions: torch.Tensor) -> torch.Tensor:
@@ -68,6 +69,37 @@ class MultiCategorical(Categorical):
         return super().entropy().sum(-1)
 
 
+class Bernoulli:
+    """Independent bits with p = sigmoid(logit), logits [B, n] (MultiBinary actions); actions
+    are 0./1. floats, log_prob and entropy sum over the n bits, the mode is logit > 0.
+
+    log pi(a) = a l - softplus(l)          (a = 1: log sigmoid(l); a = 0: log(1 - sigmoid(l)))
+    H         = softplus(l) - sigmoid(l) l
+    """
+
+    def __init__(self, logits: torch.Tensor):
+        self.logits = logits
+
+    @property
+    def probs(self) -> torch.Tensor:
+        return torch.sigmoid(self.logits)
+
+    def sample(self, generator: torch.Generator | None = None) -> torch.Tensor:
+        u = torch.rand(self.logits.shape, generator=generator, dtype=self.logits.dtype,
+                       device=self.logits.device)
+        return (u < self.probs).to(self.logits.dtype)
+
+    def log_prob(self, actions: torch.Tensor) -> torch.Tensor:
+        a = actions.to(self.logits.dtype)
+        return (a * self.logits - F.softplus(self.logits)).sum(-1)
+
+    def entropy(self) -> torch.Tensor:
+        return (F.softplus(self.logits) - self.probs * self.logits).sum(-1)
+
+    def mode(self) -> torch.Tensor:
+        return (self.logits > 0).to(self.logits.dtype)
+
+
 class DiagGaussian:
     """Independent normals N(mean, exp(log_std)^2); log_std broadcasts (state-independent)."""
 
@@ -76,12 +108,17 @@ class DiagGaussian:
         self.log_std = log_std
         self.std = log_std.exp()
 
-    def rsample(self) -> torch.Tensor:
+    def rsample(self, generator: torch.Generator | None = None) -> torch.Tensor:
         """Reparameterised sample: gradients flow into mean and log_std."""
-        return self.mean + self.std * torch.randn_like(self.mean)
+        if generator is None:
+            noise = torch.randn_like(self.mean)
+        else:
+            noise = torch.randn(self.mean.shape, generator=generator, dtype=self.mean.dtype,
+                                device=self.mean.device)
+        return self.mean + self.std * noise
 
-    def sample(self) -> torch.Tensor:
-        return self.rsample().detach()
+    def sample(self, generator: torch.Generator | None = None) -> torch.Tensor:
+        return self.rsample(generator).detach()
 
     def log_prob(self, actions: torch.Tensor) -> torch.Tensor:
         z = (actions - self.mean) / self.std
@@ -101,8 +138,9 @@ def log_one_minus_tanh_sq(u: torch.Tensor) -> torch.Tensor:
 
 
 class SquashedGaussian:
-    """a = center + scale * tanh(u), u ~ N(mean, std^2): bounded actions (seed §Policy
-    Gradients: "squash by tanh ... and correct the log-prob").
+    """a = center + scale * tanh(u), u ~ N(mean, std^2): bounded actions, with the log-prob
+    corrected for the squashing (Haarnoja et al. 2018,
+    appendix "Enforcing Action Bounds").
 
     log pi(a) = log N(u) - sum log(1 - tanh(u)^2) - sum log(scale)   (change of variables)
     """
@@ -132,11 +170,11 @@ class SquashedGaussian:
         u = self.normal.rsample()
         return self.squash(u), self.log_prob_pre_squash(u)
 
-    def rsample(self) -> torch.Tensor:
-        return self.squash(self.normal.rsample())
+    def rsample(self, generator: torch.Generator | None = None) -> torch.Tensor:
+        return self.squash(self.normal.rsample(generator))
 
-    def sample(self) -> torch.Tensor:
-        return self.rsample().detach()
+    def sample(self, generator: torch.Generator | None = None) -> torch.Tensor:
+        return self.rsample(generator).detach()
 
     def log_prob(self, actions: torch.Tensor) -> torch.Tensor:
         """Log-density of bounded actions, inverting the squash (atanh of a clamped value, so

@@ -63,6 +63,20 @@ class FlatAdam:
         norm = torch.linalg.vector_norm(self.flat.grad)
         self.flat.grad.mul_(torch.clamp(max_norm / (norm + 1e-6), max=1.0))
 
+    def step_if_finite(self, loss: torch.Tensor, max_grad_norm: float = 0.0) -> bool:
+        """Backprop `loss`, then clip to `max_grad_norm` (0: off) and step, unless the
+        gradient holds NaN/inf (one norm over the flat grad): that step is skipped, so one bad
+        batch cannot poison the weights. False when skipped (the caller counts it in
+        optim/nan_count)."""
+        self.zero_grad()
+        loss.backward()
+        if not bool(torch.isfinite(torch.linalg.vector_norm(self.flat.grad))):
+            return False
+        if max_grad_norm > 0:
+            self.clip_grad_norm(max_grad_norm)
+        self.step()
+        return True
+
     @torch.no_grad()
     def step(self) -> None:
         beta1, beta2 = self.betas

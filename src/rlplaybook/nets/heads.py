@@ -1,8 +1,9 @@
 """Action heads: features -> action distribution, one per action-space kind.
 
 Each head also converts its distribution's actions to what the env expects (`env_action`):
-Discrete/MultiDiscrete add the space's `start`, an unsquashed Gaussian is clipped to the Box
-(the unclipped action is the one to store, so log-probs stay exact).
+Discrete/MultiDiscrete add the space's `start`, MultiBinary bits take the space's dtype, an
+unsquashed Gaussian is clipped to the Box (the unclipped action is the one to store, so
+log-probs stay exact).
 Linears are applied functionally (F.linear) to skip nn.Module call overhead per step.
 """
 
@@ -17,6 +18,7 @@ from torch import nn
 from rlplaybook.core.errors import EnvError
 from rlplaybook.nets.distributions import (
     MASKED_LOGIT,
+    Bernoulli,
     Categorical,
     DiagGaussian,
     MultiCategorical,
@@ -24,7 +26,7 @@ from rlplaybook.nets.distributions import (
 )
 from rlplaybook.nets.mlp import POLICY_GAIN, orthogonal_init
 
-SUPPORTED_ACTION_SPACES = "Discrete, MultiDiscrete (1-D), Box (1-D)"
+SUPPORTED_ACTION_SPACES = "Discrete, MultiDiscrete (1-D), MultiBinary (1-D), Box (1-D)"
 
 
 class CategoricalHead(nn.Module):
@@ -79,6 +81,25 @@ class MultiCategoricalHead(nn.Module):
 
     def env_action(self, actions: np.ndarray) -> np.ndarray:
         return actions + self.start if self.start.any() else actions
+
+
+class BernoulliHead(nn.Module):
+    """One logit per bit (independent Bernoullis); greedy sets the bits whose logit is > 0."""
+
+    def __init__(self, in_dim: int, space: spaces.MultiBinary, gain: float = POLICY_GAIN):
+        super().__init__()
+        if len(space.shape) != 1:
+            raise EnvError(f"MultiBinary actions must be 1-D, got shape {space.shape} in {space}")
+        self.logits = orthogonal_init(nn.Linear(in_dim, int(space.shape[0])), gain)
+        self.dtype = space.dtype
+
+    def forward(self, features: torch.Tensor, mask: torch.Tensor | None = None) -> Bernoulli:
+        if mask is not None:
+            raise ValueError("action masks apply to Discrete and MultiDiscrete actions only")
+        return Bernoulli(F.linear(features, self.logits.weight, self.logits.bias))
+
+    def env_action(self, actions: np.ndarray) -> np.ndarray:
+        return actions.astype(self.dtype)
 
 
 class GaussianHead(nn.Module):
@@ -137,6 +158,8 @@ def make_action_head(
         return CategoricalHead(in_dim, action_space, gain)
     if isinstance(action_space, spaces.MultiDiscrete):
         return MultiCategoricalHead(in_dim, action_space, gain)
+    if isinstance(action_space, spaces.MultiBinary):
+        return BernoulliHead(in_dim, action_space, gain)
     if isinstance(action_space, spaces.Box):
         return GaussianHead(in_dim, action_space, gain, squash, log_std_init)
     raise EnvError(

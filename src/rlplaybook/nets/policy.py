@@ -56,7 +56,8 @@ class ObsConverter:
 
 
 class ActorCritic(nn.Module):
-    """pi(a|s) and V(s) for any supported obs space and Discrete / MultiDiscrete / Box actions.
+    """pi(a|s) and V(s) for any supported obs space and Discrete / MultiDiscrete / MultiBinary /
+    Box actions.
 
     shared=False gives actor and critic separate trunks (PPO's default for vector obs);
     shared=True one trunk, two heads (the usual choice for images). recurrent=True adds a
@@ -156,23 +157,32 @@ class ActorCritic(nn.Module):
         deterministic: bool = False,
         state: torch.Tensor | None = None,
         episode_starts=None,
+        rng: np.random.Generator | None = None,
     ) -> ActResult:
         """Acting fast path: numpy batch in; actions, log-probs, values as numpy out.
 
         Small flat-obs models run a numpy mirror (see fast_act.py) sampling from
         `self.act_rng`; the rest run `dist_and_value` / `step` under no_grad, sampling from
-        torch's RNG. (no_grad rather than inference_mode: a returned GRU state may later be
-        fed to a step that builds a graph, which inference tensors refuse.)
+        torch's RNG. `rng` given (sampled evaluation): samples come from it instead, and
+        neither `act_rng` nor torch's RNG moves. (no_grad rather than inference_mode: a
+        returned GRU state may later be fed to a step that builds a graph, which inference
+        tensors refuse.)
         """
         if self.fast_actor is not None and self.fast_actor.refresh():
-            actions, log_probs, values = self.fast_actor(obs, mask, deterministic, self.act_rng)
+            actions, log_probs, values = self.fast_actor(
+                obs, mask, deterministic, self.act_rng if rng is None else rng)
             return ActResult(actions, log_probs, values, None)
         with torch.no_grad():
             if self.recurrent:
                 dist, value, state = self.step(obs, state, episode_starts, mask)
             else:
                 dist, value = self.dist_and_value(obs, mask)
-            actions = dist.mode() if deterministic else dist.sample()
+            if deterministic:
+                actions = dist.mode()
+            elif rng is None:
+                actions = dist.sample()
+            else:  # a generator of its own, seeded from `rng`: torch's global RNG stays put
+                actions = dist.sample(torch.Generator().manual_seed(int(rng.integers(2**63))))
             log_probs = dist.log_prob(actions)
         return ActResult(actions.numpy(), log_probs.numpy(), value.numpy(), state)
 
@@ -185,7 +195,7 @@ class ActorCritic(nn.Module):
         self.act_rng.bit_generator.state = state["act_rng"]
 
     def env_action(self, actions: np.ndarray) -> np.ndarray:
-        """Stored actions -> env actions (Box clipping, Discrete start offset)."""
+        """Stored actions -> env actions (Box clipping, Discrete start offset, MultiBinary dtype)."""
         return self.action_head.env_action(actions)
 
     # ---- recurrent ----------------------------------------------------------------------

@@ -1,4 +1,5 @@
-"""The `randomization` config section (seed §Domain randomization):
+"""The `randomization` config section (Tobin et al. 2017; ADR from OpenAI et al.
+2019; docs/shaping_curriculum.md):
 
     max_pi  E_{xi ~ p_t(xi)} [ sum_k gamma^k r^xi(s_k, a_k) ]
 
@@ -144,7 +145,8 @@ class RandomizationCallback(Callback):
 
 
 class HeldOutEval(Periodic):
-    """Greedy episodes under `randomize_heldout` at every evaluation: `eval_heldout/...`."""
+    """Evaluation episodes (greedy or sampled, as `eval_deterministic` says) under
+    `randomize_heldout` at every evaluation: `eval_heldout/...`."""
 
     def __init__(self, ext: RandomizationExtension, every: int) -> None:
         super().__init__(every)
@@ -156,7 +158,8 @@ class HeldOutEval(Periodic):
         t = trainer.config
         result = evaluate(trainer.agent, trainer.env_id, t.eval_episodes,
                           seed=eval_seed(t.seed) + HELDOUT_SEED_OFFSET, wrap=self.ext.heldout_wrap,
-                          prefix="eval_heldout", observers=trainer.eval_observers, **env_options(t))
+                          prefix="eval_heldout", observers=trainer.eval_observers,
+                          deterministic=t.eval_deterministic, **env_options(t))
         self.last, self._done_at = result, trainer.steps
         trainer.logger.log(result, trainer.steps)
 

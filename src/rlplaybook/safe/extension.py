@@ -2,7 +2,9 @@
 
     rlplaybook train ppo --env rlplaybook/Hazard-v0 --set cost_limit=0.5
 
-Training rewards become r - lambda c with a learned multiplier (`safe.wrapper`). Every
+Training rewards become r - lambda c with a learned multiplier (`safe.wrapper`, the
+`constraint` stage of the transition pipeline), or c_t reaches an agent that learns the
+`cost` stream (PPO / SAC cost_critic=true) as its own stream. Every
 evaluation also reports the true constraint satisfaction of the greedy policy:
 `eval/cost_return` (mean cost return) and `eval/cost_satisfied` (share of evaluation
 episodes with cost return <= d), beside `eval/return_mean`, and in summary.json.
@@ -15,10 +17,13 @@ from typing import Any
 
 import numpy as np
 
+from rlplaybook.core.agent import innermost
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import EnvError
+from rlplaybook.core.streams import learned_streams
 from rlplaybook.experiment.evaluation import EvalObserver
 from rlplaybook.experiment.extensions import Extension
+from rlplaybook.experiment.transitions import add_transform
 
 
 @dataclass
@@ -57,6 +62,10 @@ class ConstraintExtension(Extension):
     def enabled(cls, config: ConstraintConfig) -> bool:
         return config.cost_limit is not None
 
+    @classmethod
+    def produces(cls, config: ConstraintConfig) -> frozenset[str]:
+        return frozenset({"cost"})
+
     def eval_observers(self) -> list[Any]:
         return [CostObserver(self.config.cost_limit)]
 
@@ -64,7 +73,7 @@ class ConstraintExtension(Extension):
         from rlplaybook.envs.make import make_env
         from rlplaybook.envs.sources import env_options
         from rlplaybook.safe.lagrange import LagrangeMultiplier
-        from rlplaybook.safe.wrapper import LagrangianAgent
+        from rlplaybook.safe.wrapper import LagrangianTransform
 
         c, trainer = self.config, self.spec.trainer
         env = make_env(self.spec.env, **env_options(trainer))
@@ -79,5 +88,9 @@ class ConstraintExtension(Extension):
                            f"info['cost']; {self.spec.env!r} does not (e.g. rlplaybook/Hazard-v0 does)")
         multiplier = (LagrangeMultiplier(c.cost_limit, c.lagrangian_lr, c.lagrange_init, c.lagrange_max)
                       if c.lagrangian else None)
-        return LagrangianAgent(agent, multiplier, trainer.n_envs, c.lagrange_episodes, self.spec.env)
+        separate = "cost" in learned_streams(innermost(agent))
+        if separate:  # the agent's cost critic weighs its own cost estimate by lambda
+            innermost(agent).bind_cost_multiplier(multiplier)
+        stage = LagrangianTransform(multiplier, trainer.n_envs, c.lagrange_episodes, self.spec.env, separate)
+        return add_transform(agent, stage)
 

@@ -1,4 +1,4 @@
-"""The Lagrange multiplier of a constrained objective (seed §4):
+"""The Lagrange multiplier of a constrained objective (Altman 1999; Ray et al. 2019; docs/safe_rl.md):
 
     max_pi  J(pi) - lambda (J_C(pi) - d),        lambda <- [lambda + eta_lambda (J_C - d)]_+
 

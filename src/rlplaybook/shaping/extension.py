@@ -1,4 +1,4 @@
-"""Potential-based reward shaping for any algorithm (seed §Reward Shaping).
+"""Potential-based reward shaping for any algorithm (Ng et al. 1999; docs/shaping_curriculum.md).
 
 The agent learns from
 
@@ -8,12 +8,13 @@ The agent learns from
 (the seed's r + alpha_t (gamma Phi(s') - Phi(s)), with alpha_t Phi read as one potential
 that changes over time, so the shaping still telescopes while alpha moves).
 
-while the Trainer, episode statistics and evaluations keep the true reward r: shaping
-lives in an `AgentWrapper` around `observe`, so it works for tabular, on- and off-policy
-learners alike. A truncated episode keeps Phi(s_T) (the state was not terminal, only the
-clock ran out), so truncation and termination shape differently, as they bootstrap
-differently. gamma must be the learner's own discount for the optimum to be preserved
-(see `rlplaybook.shaping.mdp` for the derivation), so it is taken from the algorithm.
+while the Trainer, episode statistics and evaluations keep the true reward r: shaping is
+the last stage of the transition pipeline before `observe` (experiment/transitions.py), so
+it works for tabular, on- and off-policy learners alike. A truncated episode keeps Phi(s_T)
+(the state was not terminal, only the clock ran out), so truncation and termination shape
+differently, as they bootstrap differently. gamma must be the learner's own discount for
+the optimum to be preserved (see `rlplaybook.shaping.mdp` for the derivation), so it is
+taken from the algorithm.
 
 Each update's metrics gain `shaping/alpha`, `shaping/true_reward_mean`,
 `shaping/shaped_reward_mean` (the alpha-weighted term, per env step) and
@@ -31,11 +32,13 @@ from typing import Any, Literal
 
 import numpy as np
 
-from rlplaybook.core.agent import AgentWrapper, Transition
+from rlplaybook.core.agent import Transition
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError
 from rlplaybook.core.schedules import anneal
+from rlplaybook.core.streams import TransitionTransform
 from rlplaybook.experiment.extensions import Extension
+from rlplaybook.experiment.transitions import add_transform
 from rlplaybook.shaping.potentials import (
     Potential,
     function_potential,
@@ -64,12 +67,13 @@ class ShapingConfig:
     shaping_function: str = param("", "shaping='function': Phi as 'module:function' of an obs batch")
 
 
-class ShapedRewardAgent(AgentWrapper):
-    """Hands the inner agent r + alpha_t (gamma Phi(s') - Phi(s)); reports the reward shares."""
+class ShapingTransform(TransitionTransform):
+    """Hands on r + alpha_t (gamma Phi(s') - Phi(s)); reports the reward shares."""
 
-    def __init__(self, agent: Any, potential: Potential, gamma: float, config: ShapingConfig,
-                 total_steps: int) -> None:
-        super().__init__(agent)
+    key = "shaping"
+    changes = frozenset({"reward"})
+
+    def __init__(self, potential: Potential, gamma: float, config: ShapingConfig, total_steps: int) -> None:
         self.potential, self.gamma, self.cfg = potential, gamma, config
         self.anneal_steps = max(1.0, config.shaping_anneal_fraction * total_steps)
         self.steps = 0
@@ -83,7 +87,7 @@ class ShapedRewardAgent(AgentWrapper):
     def alpha(self) -> float:
         return self.alpha_at(self.steps)
 
-    def observe(self, t: Transition) -> None:
+    def __call__(self, t: Transition) -> Transition:
         reward = np.asarray(t.reward, dtype=np.float64)
         # alpha_t Phi is a time-varying potential: gamma a_{t+1} Phi(s') - a_t Phi(s) still
         # telescopes along an episode (Devlin & Kudenko 2012), so annealing keeps the optimum
@@ -93,25 +97,25 @@ class ShapedRewardAgent(AgentWrapper):
         self.steps += len(reward)
         self._sums *= SHARE_DECAY ** len(reward)
         self._sums += (np.abs(reward).sum(), np.abs(shaped).sum(), reward.sum(), shaped.sum(), len(reward))
-        self.agent.observe(dataclasses.replace(t, reward=reward + shaped))
+        return dataclasses.replace(t, reward=reward + shaped)
 
-    def update(self) -> dict[str, float] | None:
-        metrics = self.agent.update()
+    def metrics(self) -> dict[str, float]:
         abs_true, abs_shaped, true, shaped, count = self._sums
-        if metrics is None or count == 0:
-            return metrics
-        out = {**metrics, "shaping/alpha": self.alpha,
+        if count == 0:
+            return {}
+        out = {"shaping/alpha": self.alpha,
                "shaping/true_reward_mean": true / count, "shaping/shaped_reward_mean": shaped / count}
         if abs_true + abs_shaped > 0:
             out["shaping/shaped_share"] = abs_shaped / (abs_true + abs_shaped)
         return out
 
     def state_dict(self) -> dict[str, Any]:
-        return {**super().state_dict(), "shaping": {"steps": self.steps}}
+        return {"steps": self.steps, "sums": self._sums.copy()}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.steps = int(state["shaping"]["steps"])
+    def load_state_dict(self, state: Any) -> None:
+        self.steps = int(state["steps"])
+        if "sums" in state:  # absent from checkpoints written before it was kept
+            self._sums[:] = np.asarray(state["sums"], dtype=np.float64)
 
 
 class ShapingExtension(Extension):
@@ -147,4 +151,5 @@ class ShapingExtension(Extension):
     def wrap_agent(self, agent: Any, obs_space: Any, action_space: Any) -> Any:
         potential = self._potential or value_potential(agent, self.spec.algo)
         gamma = float(getattr(self.spec.agent, "gamma", 0.99))  # the learner's own discount
-        return ShapedRewardAgent(agent, potential, gamma, self.config, self.spec.trainer.total_steps)
+        stage = ShapingTransform(potential, gamma, self.config, self.spec.trainer.total_steps)
+        return add_transform(agent, stage)

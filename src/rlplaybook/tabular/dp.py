@@ -1,4 +1,4 @@
-"""Dynamic programming with a known model (seed §Dynamic Programming).
+"""Dynamic programming with a known model (Sutton & Barto 2018, ch. 4; docs/tabular.md).
 
 Every sweep is one sparse mat-vec over the stacked [S * A, S] transition matrix plus a max
 over a [S, A] view, so 10^6-state MDPs run in tens of milliseconds per sweep.
@@ -41,12 +41,13 @@ def row_max(Q: np.ndarray) -> np.ndarray:
 
 
 def bellman_optimality_backup(mdp: MDP, V: np.ndarray) -> np.ndarray:
-    """(T V)(s) = max_a [R(s, a) + gamma sum_s' P(s'|s, a) V(s')]  (seed §Bellman optimality)."""
+    """(T V)(s) = max_a [R(s, a) + gamma sum_s' P(s'|s, a) V(s')]  (Sutton & Barto 2018, eq. 4.1)."""
     return row_max(mdp.q_values(V))
 
 
 def bellman_expectation_backup(mdp: MDP, V: np.ndarray, pi: np.ndarray) -> np.ndarray:
-    """(T_pi V)(s) = sum_a pi(a|s) [R(s, a) + gamma sum_s' P(s'|s, a) V(s')]  (seed §Bellman)."""
+    """(T_pi V)(s) = sum_a pi(a|s) [R(s, a) + gamma sum_s' P(s'|s, a) V(s')]
+    (Sutton & Barto 2018, eq. 4.4)."""
     pi = mdp.check_policy(pi)
     Q = mdp.q_values(V)
     if pi.ndim == 1:

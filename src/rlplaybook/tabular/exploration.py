@@ -1,4 +1,4 @@
-"""Action selection for tabular agents and bandits (seed §Exploration 1, cookbook rows).
+"""Action selection for tabular agents and bandits (Sutton & Barto 2018, ch. 2; docs/tabular.md).
 
 Every function takes a batch of value rows `q` [B, A] (one row per state or bandit run)
 and a `numpy.random.Generator`, and returns one action per row without a Python loop.
@@ -47,7 +47,7 @@ def epsilon_greedy_probs(q: np.ndarray, epsilon: float) -> np.ndarray:
 
 
 def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
-    """With probability epsilon a uniform random action, else greedy (seed §epsilon-greedy)."""
+    """With probability epsilon a uniform random action, else greedy (Sutton & Barto 2018, sec. 2.2)."""
     q = _as_rows(q)
     actions = greedy(q, rng)
     explore = rng.random(q.shape[0]) < epsilon
@@ -56,7 +56,8 @@ def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> n
 
 
 def boltzmann_probs(q: np.ndarray, temperature: float) -> np.ndarray:
-    """pi(a|s) = exp(Q(s,a)/tau) / sum_a' exp(Q(s,a')/tau)  (seed §Boltzmann).
+    """pi(a|s) = exp(Q(s,a)/tau) / sum_a' exp(Q(s,a')/tau): softmax action selection (Sutton &
+    Barto 2018, ch. 2).
 
     Subtracting the row max first keeps exp() in [0, 1], so no overflow at tiny tau or
     large Q (the max entry is exp(0) = 1, so the denominator is never 0).
@@ -74,7 +75,8 @@ def boltzmann(q: np.ndarray, temperature: float, rng: np.random.Generator) -> np
 
 
 def ucb_scores(q: np.ndarray, counts: np.ndarray, t, c: float) -> np.ndarray:
-    """Q(a) + c sqrt(ln t / n(a)) (seed §UCB); untried actions (n = 0) score +inf.
+    """Q(a) + c sqrt(ln t / n(a)) (Auer et al. 2002; Sutton & Barto 2018, sec. 2.7);
+    untried actions (n = 0) score +inf.
 
     `t` is a scalar step or a [B] array (e.g. the state's visit count N(s)); ln t is
     clipped at 0 so t <= 1 gives no bonus rather than a NaN.
@@ -100,7 +102,8 @@ def ucb_probs(q: np.ndarray, counts: np.ndarray, t, c: float) -> np.ndarray:
 
 
 def count_bonus(visits: np.ndarray, beta: float) -> np.ndarray:
-    """Intrinsic reward r_int(s) = beta / sqrt(N(s))  (seed §3.1 count-based exploration).
+    """Intrinsic reward r_int(s) = beta / sqrt(N(s))  (count-based exploration;
+    Strehl & Littman 2008, Bellemare et al. 2016).
 
     N(s) is clipped at 1 so an unvisited state gets the largest bonus beta, not inf.
     """

@@ -1,4 +1,4 @@
-"""Tabular TD learners (seed §Temporal-Difference Learning) behind the Agent protocol.
+"""Tabular TD learners (Sutton & Barto 2018, ch. 6; docs/tabular.md) behind the Agent protocol.
 
 All four share one config and one base class; each algorithm is only its TD target:
 
@@ -18,7 +18,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from rlplaybook.core.agent import Transition
+from rlplaybook.core.agent import AgentBase, Transition
 from rlplaybook.core.config import param, validate
 from rlplaybook.core.errors import CheckpointError, ConfigError, EnvError
 from rlplaybook.core.returns import td_target
@@ -33,7 +33,8 @@ def td_update(value, target, alpha: float):
 
 
 def q_learning_update(q_sa, reward, next_q, alpha: float, gamma: float, terminated=False):
-    """One Q-learning update of Q(s, a) given the successor's row Q(s', .) (seed §Q-learning)."""
+    """One Q-learning update of Q(s, a) given the successor's row Q(s', .) (Watkins 1989;
+    Sutton & Barto 2018, eq. 6.8)."""
     next_best = np.max(np.asarray(next_q, dtype=np.float64), axis=-1)
     return td_update(q_sa, td_target(reward, next_best, terminated, gamma), alpha)
 
@@ -113,7 +114,7 @@ def _int_batch(x: Any) -> np.ndarray:
     return np.asarray(x).astype(np.int64, copy=False).reshape(-1)
 
 
-class TabularLearner:
+class TabularLearner(AgentBase):
     """Shared plumbing: spaces, counts, exploration, the TD step and checkpoints."""
 
     name: ClassVar[str] = "tabular"

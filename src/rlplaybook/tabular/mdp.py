@@ -1,4 +1,4 @@
-"""Finite MDPs <S, A, P, R, gamma> (seed §MDPs) held as one stacked sparse matrix.
+"""Finite MDPs <S, A, P, R, gamma> (Sutton & Barto 2018, ch. 3) held as one stacked sparse matrix.
 
 P(s' | s, a) is stored as a single CSR matrix of shape [S * A, S] whose row `s * A + a` is
 the distribution over next states. One sparse mat-vec `P @ V` then gives the expected next
@@ -125,7 +125,8 @@ class MDP:
     # -- Bellman pieces --------------------------------------------------------------------
 
     def q_values(self, V: np.ndarray) -> np.ndarray:
-        """Q(s, a) = R(s, a) + gamma * sum_s' P(s' | s, a) V(s')  (seed §Bellman), [S, A]."""
+        """Q(s, a) = R(s, a) + gamma * sum_s' P(s' | s, a) V(s'), [S, A] (the Bellman backup;
+        Sutton & Barto 2018, ch. 3)."""
         Q = self.transition_matrix @ (self.gamma * np.asarray(V, dtype=np.float64))
         Q += self.R.ravel()  # in place: one [S * A] buffer per backup
         return Q.reshape(self.n_states, self.n_actions)

@@ -1,4 +1,5 @@
-"""Alerts: the seed's dashboard warnings as rules watching the metric stream.
+"""Alerts: the dashboard warnings of docs/platform.md ("Alerts") as rules watching the metric
+stream.
 
 Each rule sees every Logger event (the same flat dict the files get) and says whether its
 pathology is present now. An alert is raised when a rule goes from quiet to firing, so a
@@ -62,7 +63,8 @@ CRITIC_KEYS = ("sac/critic1_loss", "sac/critic2_loss", "td3/critic1_loss", "td3/
 
 @dataclass
 class AlertsConfig:
-    alerts: bool = param(True, "watch the metrics for the seed's pathologies (alerts.jsonl)")
+    alerts: bool = param(True, "watch the metrics for known training pathologies (docs/platform.md; "
+                               "alerts.jsonl)")
     alert_kl_spike_factor: float = param(2.0, "KL spike: KL above this times the larger of its "
                                          "running median and alert_kl_floor", min=1.0)
     alert_kl_floor: float = param(0.1, "KL below this never alerts: twice the loosest target_kl in "

@@ -1,5 +1,5 @@
-"""TensorBoard custom-scalar layouts: the seed's PPO, SAC and model-based dashboards, panel by
-panel, in the seed's order ("Recommended Dashboards (Layouts & Panels)").
+"""TensorBoard custom-scalar layouts: the PPO, SAC and model-based dashboards of
+docs/platform.md ("Trackers"), panel by panel.
 
 Each panel is a multiline chart whose tags are regular expressions, so one panel serves the
 whole family (`(ppo|a2c|reinforce)/entropy`). The layout is written once into `RUN_DIR/tb/`
@@ -17,7 +17,7 @@ import yaml
 PG = "(ppo|a2c|reinforce)"
 CRITIC = "(sac|td3)"
 
-# panel title -> tag regexes, in the seed's order
+# panel title -> tag regexes, in dashboard order
 PPO_LAYOUT: dict[str, list[str]] = {
     "Episode Return (mean & median)": [r"episode/return_mean", r"episode/return_median",
                                        r"eval/return_mean"],
@@ -59,7 +59,6 @@ ON_POLICY = ("ppo", "a2c", "reinforce")
 OFF_POLICY = ("sac", "td3", "dqn")
 # model-based methods; MBPO's policy is SAC, so it gets that dashboard too
 MODEL_BASED = {"mpc": ["model_based"], "dreamer": ["model_based"], "mbpo": ["model_based", "sac"]}
-TB_LAYOUT_CHOICES = ("auto", "ppo", "sac", "model_based", "all", "off")
 
 
 def layouts_for(algo: str, choice: str = "auto") -> list[str]:

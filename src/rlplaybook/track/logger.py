@@ -1,5 +1,6 @@
-"""The Logger facade: algorithms and the Trainer hand it flat dicts keyed by the seed's
-metric names (`episode/return_mean`, `ppo/approx_kl`, ...); backends decide where they go.
+"""The Logger facade: algorithms and the Trainer hand it flat dicts keyed by our fixed metric
+names (`episode/return_mean`, `ppo/approx_kl`, ...; docs/architecture.md, "Logging");
+backends decide where they go.
 """
 
 from __future__ import annotations
@@ -105,9 +106,6 @@ class TensorBoardBackend:
         for key, value in metrics.items():
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 self._writer.add_scalar(key, value, step)
-
-    def log_text(self, tag: str, text: str) -> None:
-        self._writer.add_text(tag, text)
 
     def close(self) -> None:
         self._writer.flush()

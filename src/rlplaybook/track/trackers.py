@@ -1,7 +1,7 @@
 """External trackers behind the Logger facade: MLflow and Weights & Biases.
 
 Both log the run's config once at start (MLflow params, W&B config) and every Logger event
-as metrics at its env step, with the seed's keys unchanged. Each package is imported only
+as metrics at its env step, with our metric keys unchanged. Each package is imported only
 when its backend is built.
 
 - MLflow: a local SQLite store under the run directory by default (`RUN_DIR/mlflow.db`,

@@ -1,4 +1,4 @@
-# DQN + HER on 15 bits (Andrychowicz et al. 2017, §4.1 bit flipping). With her=false the same
+# DQN + HER on 15 bits (Andrychowicz et al. 2017, section 4.1, bit flipping). With her=false the same
 # 15k steps solve no evaluation episode (tests/algos/test_her.py).
 env_kwargs: {n_bits: 15}
 her: true

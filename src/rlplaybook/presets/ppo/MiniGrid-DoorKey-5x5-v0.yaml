@@ -3,7 +3,11 @@
 # gamma 0.99, GAE 0.95, clip 0.2, entropy 0.01, value 0.5, grad norm 0.5. Like its ACModel
 # the image goes through one conv trunk shared by actor and critic. MiniGrid's Dict
 # observation is reduced to its 7x7x3 image (the text `mission` is constant per env id).
-# Greedy evaluation can loop where the stochastic policy does not (docs/atari.md, MiniGrid).
+# Evaluation samples actions from the policy, as rl-starter-files' evaluate.py does (its
+# --argmax is off by default): the greedy policy loops on a few no-op states where the
+# policy it learnt walks on (docs/atari.md, MiniGrid). `rlplaybook eval RUN --greedy`
+# still reads the greedy figure.
+eval_deterministic: false
 env_wrappers: ["minigrid.wrappers:ImgObsWrapper"]
 total_steps: 300000
 n_envs: 16

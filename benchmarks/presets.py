@@ -1,0 +1,145 @@
+"""Robustness of the shipped presets: every (algorithm, classic-control env) preset, seeds
+0-4, the preset's own budget, judged on the *final* greedy evaluation, next to RL-Zoo's
+published return for the same algorithm and env.
+
+    .venv/bin/python benchmarks/presets.py                       # every preset below, 5 seeds
+    .venv/bin/python benchmarks/presets.py --only dqn/CartPole-v1 --seeds 0 1 2 3 4 5 6 7
+    .venv/bin/python benchmarks/presets.py --table               # the markdown table from the JSON
+
+Each run is `rlplaybook train ALGO --env ENV --seed S` with the preset and nothing else but
+`eval_every` (the preset's, or a tenth of the budget) so that the curve is recorded; the
+final evaluation is the run's `summary.json`. Results go to benchmarks/results/presets.json
+(one entry per preset and seed: final return, the evaluation curve, wall seconds; re-runs
+replace only their own entries) and the table to stdout.
+
+RL-Zoo's numbers are from rl-baselines3-zoo's benchmark.md ("Performance of trained agents"):
+one trained agent per row, evaluated for ~150k deterministic steps, at the zoo's own budget
+(given beside it, as it is not always the preset's).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from importlib import resources
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results" / "presets.json"
+CLASSIC = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "MountainCarContinuous-v0", "Pendulum-v1",
+           "LunarLander-v3")
+# rl-baselines3-zoo benchmark.md: (mean return, the zoo's budget); LunarLander is -v2 there
+RL_ZOO = {
+    ("dqn", "CartPole-v1"): (500.0, "50k"), ("dqn", "Acrobot-v1"): (-76.6, "100k"),
+    ("dqn", "MountainCar-v0"): (-100.8, "120k"), ("dqn", "LunarLander-v3"): (154.4, "100k"),
+    ("ppo", "CartPole-v1"): (500.0, "100k"), ("ppo", "Acrobot-v1"): (-73.5, "1M"),
+    ("ppo", "MountainCar-v0"): (-110.4, "1M"), ("ppo", "MountainCarContinuous-v0"): (88.3, "20k"),
+    ("ppo", "Pendulum-v1"): (-172.2, "100k"), ("ppo", "LunarLander-v3"): (242.1, "1M"),
+    ("a2c", "CartPole-v1"): (500.0, "500k"), ("a2c", "Acrobot-v1"): (-83.4, "500k"),
+    ("a2c", "MountainCar-v0"): (-111.3, "1M"), ("a2c", "MountainCarContinuous-v0"): (91.2, "100k"),
+    ("a2c", "Pendulum-v1"): (-163.0, "1M"), ("a2c", "LunarLander-v3"): (155.8, "200k"),
+    ("sac", "Pendulum-v1"): (-157.0, "20k"), ("sac", "MountainCarContinuous-v0"): (94.7, "50k"),
+    ("td3", "Pendulum-v1"): (-151.9, "20k"), ("td3", "MountainCarContinuous-v0"): (93.5, "300k"),
+}
+
+
+def shipped_presets() -> list[tuple[str, str]]:
+    """(algo, env id) for every preset file of a classic-control env."""
+    root = resources.files("rlplaybook.presets")
+    found = []
+    for algo_dir in sorted(root.iterdir(), key=lambda p: p.name):
+        if not algo_dir.is_dir():
+            continue
+        for file in sorted(algo_dir.iterdir(), key=lambda p: p.name):
+            env = file.name.removesuffix(".yaml").replace("__", "/")
+            if file.name.endswith(".yaml") and env in CLASSIC:
+                found.append((algo_dir.name, env))
+    return found
+
+
+def run_one(algo: str, env: str, seed: int) -> dict:
+    """One full-budget run of the preset; its final evaluation and evaluation curve."""
+    from rlplaybook.experiment import run
+
+    spec = run.resolve(algo, env, sets={"tensorboard": False, "progress": "off"}, flags={"seed": seed})
+    budget = spec.trainer.total_steps
+    every = spec.trainer.eval_every or budget // 10
+    spec = run.resolve(algo, env, sets={"tensorboard": False, "progress": "off", "eval_every": every},
+                       flags={"seed": seed})
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix=f"presets-{algo}-") as root:
+        summary, run_dir = run.train(spec, f"{root}/run", console=False)
+        rows = [json.loads(line) for line in open(f"{run_dir}/metrics.jsonl")]
+    curve = [[r["time/steps"], round(r["eval/return_mean"], 2)] for r in rows if "eval/return_mean" in r]
+    return {"algo": algo, "env": env, "seed": seed, "budget": budget, "eval_every": every,
+            "final": round(summary["eval/return_mean"], 2), "curve": curve,
+            "wall_s": round(time.perf_counter() - start, 1)}
+
+
+def load_results() -> list[dict]:
+    return json.loads(RESULTS.read_text()) if RESULTS.exists() else []
+
+
+def save_results(new: list[dict]) -> list[dict]:
+    done = {(r["algo"], r["env"], r["seed"]) for r in new}
+    merged = [r for r in load_results() if (r["algo"], r["env"], r["seed"]) not in done] + new
+    merged.sort(key=lambda r: (r["algo"], r["env"], r["seed"]))
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(merged, indent=1) + "\n")
+    return merged
+
+
+def markdown(results: list[dict]) -> str:
+    by_preset: dict[tuple[str, str], list[dict]] = {}
+    for r in results:
+        by_preset.setdefault((r["algo"], r["env"]), []).append(r)
+    lines = ["| algo | env | budget | final return, seed by seed | median | min | RL-Zoo (its budget) |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for (algo, env), rows in sorted(by_preset.items()):
+        rows.sort(key=lambda r: r["seed"])
+        finals = [r["final"] for r in rows]
+        zoo = RL_ZOO.get((algo, env))
+        seeds = ", ".join(f"{r['seed']}: {r['final']:g}" for r in rows)
+        lines.append(f"| {algo} | {env} | {rows[0]['budget']:,} | {seeds} | {statistics.median(finals):g} | "
+                     f"{min(finals):g} | {f'{zoo[0]:g} ({zoo[1]})' if zoo else '-'} |")
+    lines += ["", "Evaluation curves (mean of the evaluation episodes at each `eval_every`):", "",
+              "| algo | env | seed | curve |", "| --- | --- | --- | --- |"]
+    for (algo, env), rows in sorted(by_preset.items()):
+        for r in rows:
+            curve = " ".join(f"{v:g}" for _, v in r["curve"])
+            lines.append(f"| {algo} | {env} | {r['seed']} | every {r['eval_every']:,}: {curve} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--only", nargs="*", default=None, help="ALGO/ENV presets (default: all)")
+    parser.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2, 3, 4])
+    parser.add_argument("--jobs", type=int, default=2, help="runs in parallel (one torch thread each)")
+    parser.add_argument("--table", action="store_true", help="print the table of the saved results only")
+    args = parser.parse_args()
+    if args.table:
+        print(markdown(load_results()))
+        return
+    presets = shipped_presets()
+    if args.only:
+        wanted = {tuple(item.split("/", 1)) for item in args.only}
+        unknown = wanted - set(presets)
+        if unknown:
+            raise SystemExit(f"no classic-control preset {sorted(unknown)}; shipped: {presets}")
+        presets = [p for p in presets if p in wanted]
+    jobs = [(algo, env, seed) for algo, env in presets for seed in args.seeds]
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        futures = [pool.submit(run_one, *job) for job in jobs]
+        new = []
+        for job, future in zip(jobs, futures):
+            new.append(future.result())
+            print(f"{job}: final {new[-1]['final']}, {new[-1]['wall_s']} s", flush=True)
+    print(markdown(save_results(new)))
+
+
+if __name__ == "__main__":
+    main()
