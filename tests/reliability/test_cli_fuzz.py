@@ -37,7 +37,10 @@ SAFE = ["--set", "progress=off", "--set", "tensorboard=false", "--set", "eval_ep
 def all_keys(algo):
     from rlplaybook.algos.registry import get_algorithm
 
-    keys = list(fields_of(TrainerConfig)) + list(fields_of(get_algorithm(algo).Config))
+    # ray_* fields start a Ray cluster (tens of seconds, and processes a killed case would
+    # orphan); their ranges are checked by the same param() bounds as every other field
+    keys = [k for k in fields_of(TrainerConfig) if not k.startswith("ray_")]
+    keys += list(fields_of(get_algorithm(algo).Config))
     for ext in extension_classes().values():
         keys += list(fields_of(ext.Config))
     return sorted(keys) + ["no_such_key", "algo", "env", "LR", ""]

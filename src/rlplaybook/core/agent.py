@@ -34,10 +34,11 @@ class Transition:
     truncated: np.ndarray
     infos: dict = field(default_factory=dict)
     # Optional streams for agents that learn them apart from `reward` (None: not given).
-    # reward_int: the scaled intrinsic bonus, set by explore.wrapper.BonusAgent when the
-    # agent has `supports_intrinsic` (PPO int_value_head=true); `reward` is then extrinsic.
-    # cost: c_t from info["cost"], set by safe.wrapper.LagrangianAgent when the agent has
-    # `supports_cost` (PPO / SAC cost_critic=true); `reward` is then not penalised.
+    # reward_int: the scaled intrinsic bonus, set by the bonus transform when the agent
+    # learns that stream (PPO int_value_head=true); `reward` is then extrinsic.
+    # cost: c_t from info["cost"], set by the constraint transform when the agent learns it
+    # (PPO / SAC cost_critic=true); `reward` is then not penalised. The transforms and their
+    # order: experiment/transitions.py; which agent learns which stream: core/streams.py.
     reward_int: np.ndarray | None = None
     cost: np.ndarray | None = None
 
@@ -60,10 +61,10 @@ class Agent(Protocol):
     policy with the caller's numpy Generator, moving no training state; needed by
     `eval_deterministic=false`, experiment/evaluation.py), `bind_env(env)` (given the env
     before training; HER uses its `compute_reward`),
-    `check_run(spec)` (a classmethod checking cross-section requirements in `resolve`),
-    `supports_intrinsic` / `supports_cost` with `bind_cost_multiplier(m)` (extra reward
-    streams an agent learns apart from `reward`, see `Transition`), and the behaviour-policy
-    hook of `BehaviourPolicyAgent`."""
+    `reward_streams` (the streams of `Transition` it can learn, checked against what the
+    extensions produce in one place at `resolve`: experiment/transitions.check_streams) with
+    `bind_cost_multiplier(m)` for agents that learn `cost`, and the behaviour-policy hook of
+    `BehaviourPolicyAgent`."""
 
     name: ClassVar[str]
     Config: ClassVar[type]
