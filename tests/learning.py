@@ -25,23 +25,33 @@ from rlplaybook.experiment import run
 QUIET = {"tensorboard": False, "progress": "off", "alerts": False}
 
 
-def final_evaluations(algo: str, env: str, *, seeds: Sequence[int], steps: int,
-                      sets: Mapping[str, Any] | None = None, key: str = "eval/return_mean") -> list[float]:
-    """`key` of the final evaluation of one full-budget run per seed (preset + `sets`)."""
+def final_summaries(algo: str, env: str, *, seeds: Sequence[int], steps: int,
+                    sets: Mapping[str, Any] | None = None,
+                    keys: Sequence[str] = ("eval/return_mean",)) -> list[dict[str, Any]]:
+    """The final summary of one full-budget run per seed (preset + `sets`), for tests that judge
+    several keys of the same runs (a cost and a return); `keys` are the ones printed."""
     sets = {**QUIET, **(sets or {})}
     if sets.get("stop_at_return") is not None:
         raise ValueError("learning tests judge the end of the budget; stop_at_return is for benchmarks")
-    values = []
+    summaries = []
     with tempfile.TemporaryDirectory(prefix=f"learn-{algo}-") as root:
         for seed in seeds:
             spec = run.resolve(algo, env, sets=sets, flags={"seed": seed, "total_steps": steps})
             start = time.perf_counter()
             summary, _ = run.train(spec, f"{root}/s{seed}", console=False)
             assert summary["time/steps"] >= steps and "stop_reason" not in summary, (seed, summary)
-            values.append(float(summary[key]))
-            print(f"{algo} {env} seed {seed}: {key} {values[-1]:.3f} after {summary['time/steps']} steps, "
+            summaries.append(summary)
+            shown = ", ".join(f"{key} {float(summary[key]):.3f}" for key in keys)
+            print(f"{algo} {env} seed {seed}: {shown} after {summary['time/steps']} steps, "
                   f"{time.perf_counter() - start:.0f} s")
-    return values
+    return summaries
+
+
+def final_evaluations(algo: str, env: str, *, seeds: Sequence[int], steps: int,
+                      sets: Mapping[str, Any] | None = None, key: str = "eval/return_mean") -> list[float]:
+    """`key` of the final evaluation of one full-budget run per seed (preset + `sets`)."""
+    return [float(summary[key]) for summary in
+            final_summaries(algo, env, seeds=seeds, steps=steps, sets=sets, keys=(key,))]
 
 
 def judged(values: Sequence[float], median: float, floor: float, higher_is_better: bool = True) -> str | None:

@@ -60,6 +60,15 @@ def ray_init(address: str | None = None, num_cpus: int | None = None) -> Any:
     return ray
 
 
+def ray_node_id() -> str | None:
+    """The id of the Ray node this process runs on (a Ray task or actor, or a driver), or None
+    outside Ray: where a sweep trial or an env runner was placed."""
+    ray = sys.modules.get("ray")
+    if ray is None or not ray.is_initialized():
+        return None
+    return ray.get_runtime_context().get_node_id()
+
+
 @contextmanager
 def _loopback_node():
     """Ray's own "no cluster" switch, for this process (already imported constants included)

@@ -186,6 +186,12 @@ class EnvRunner:
 
         return os.getpid()
 
+    def node(self) -> str:
+        """The id of the Ray node this runner lives on (summary.json `distributed/runner_nodes`)."""
+        from rlplaybook.distributed.local_ray import ray_node_id
+
+        return ray_node_id()
+
     def close(self) -> None:
         self.collector.close()
 
@@ -257,11 +263,12 @@ class RayCollector:
         self.collect_seconds = 0.0
         self._actor = self.ray.remote(num_cpus=1)(EnvRunner)
         self.runners: list[Any] = []
+        self.nodes: list[str] = []  # runner w's Ray node id: where it was placed
         try:
             self.runners = [self._new_runner(w) for w in range(self.workers)]
             for w, runner in enumerate(self.runners):  # built: env or config errors surface here
                 try:
-                    self.ray.get(runner.pid.remote())
+                    self.nodes.append(self.ray.get(runner.node.remote()))
                 except RLPlaybookError:
                     raise
                 except Exception as exc:  # noqa: BLE001 - a Ray error: one line, not its traceback
@@ -314,6 +321,7 @@ class RayCollector:
 
     def summary(self) -> dict[str, Any]:
         return {"distributed/workers": self.workers, "distributed/envs_per_worker": self.envs_per_worker,
+                "distributed/nodes": len(set(self.nodes)), "distributed/runner_nodes": list(self.nodes),
                 "distributed/collect_seconds": self.collect_seconds,
                 "ray/runner_restarts": self.restarts, "ray/dropped_rollouts": self.dropped}
 
@@ -372,6 +380,7 @@ class RayCollector:
         seed = self.seed + steps_done + self.restarts * self.n_envs + worker * self.envs_per_worker
         try:
             self.ray.get(runner.start.remote(seed, None), timeout=max(120.0, self.timeout))
+            self.nodes[worker] = self.ray.get(runner.node.remote(), timeout=max(120.0, self.timeout))
         except Exception as exc:  # noqa: BLE001 - any failure to start is the run's end
             raise EnvError(f"Ray runner {worker} {why} at step {steps_done}, and its replacement "
                            f"did not start: {' '.join(str(exc).split())[:300]}") from None

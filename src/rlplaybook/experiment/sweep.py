@@ -12,7 +12,8 @@ retries the rest.
 
 Backends: `local` runs trials in a process pool sized to the cores (or `workers`); `ray`
 submits each trial as a Ray task with `cpus_per_trial` CPUs on the cluster at `address` (a
-local Ray whose every service listens on 127.0.0.1 only, dashboard off, when none is given).
+local Ray whose every service listens on 127.0.0.1 only, dashboard off, when none is given);
+a Ray trial's manifest entry names the node it ran on (`node`).
 """
 
 from __future__ import annotations
@@ -286,8 +287,15 @@ def _run_ray(jobs, manifest, sweep_dir, status, workers, address, cpus_per_trial
             ray.shutdown()
 
 
+def _ray_trial(*args: Any) -> dict[str, Any]:
+    """`run_trial` as a Ray task; its result (the manifest's trial) names the node it ran on."""
+    from rlplaybook.distributed.local_ray import ray_node_id
+
+    return {**run_trial(*args), "node": ray_node_id()}
+
+
 def _ray_wait_all(ray, jobs, manifest, sweep_dir, status, cpus_per_trial) -> None:
-    remote = ray.remote(num_cpus=cpus_per_trial, max_retries=0)(run_trial)
+    remote = ray.remote(num_cpus=cpus_per_trial, max_retries=0)(_ray_trial)
     # run directories as absolute paths: Ray workers start in their own working directory
     pending = {}
     for trial, args in jobs:

@@ -1,5 +1,7 @@
 # After RL-Baselines3-Zoo's MountainCarContinuous-v0 settings (gSDE replaced by a small
-# fixed initial std). Not covered by a learning test.
+# fixed initial std). Does NOT reach the flag: seeds 0-4 end at 0.0 after 20k steps (the
+# policy learns to stand still; docs/robustness.md), where RL-Zoo's 88.3 relies on gSDE's
+# state-dependent exploration, which we do not have yet.
 n_envs: 1
 total_steps: 20000
 normalize_obs: true
