@@ -12,7 +12,7 @@ Each library runs in its own interpreter, one after the other, never both at onc
 
 The driver (any python) starts one worker subprocess per measurement:
 
-    .venv/bin/python benchmarks/atari_vs_sb3.py [--ppo-steps 5120] [--dqn-steps 2000] [--repeats 2]
+    .venv/bin/python benchmarks/atari_vs_sb3.py [--ppo-steps 5120] [--dqn-steps 2000] [--repeats 3]
 
 Settings, both sides (`ALE/Breakout-v5`, seed 0):
 
@@ -44,8 +44,9 @@ step's work (incl. the last update) is done: ours from the Trainer's `on_start` 
 SB3 from just before `model.learn()` (whose setup resets and seeds the envs) to
 `_on_training_end`. Both cover the first seeded reset, acting, env steps, buffer writes and
 every gradient update; neither covers importing, building the model and envs, evaluation
-(ours runs one final evaluation episode after the clock stops; SB3 none), or saving. env steps/s = env steps counted by the library (`trainer.steps`, `num_timesteps`) /
-seconds on that clock. Also reported: env steps per CPU-second of the worker
+(ours runs one final evaluation episode after the clock stops; SB3 none), or saving.
+env steps/s = env steps counted by the library (`trainer.steps`, `num_timesteps`) / seconds
+on that clock. Also reported: env steps per CPU-second of the worker
 (`time.process_time()` over the same span), which other work on a shared machine disturbs less.
 
 Replay memory: bytes of the arrays of a 100k-transition replay of [4, 84, 84] uint8
@@ -63,6 +64,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import time
@@ -298,7 +300,7 @@ def main() -> None:
     parser.add_argument("--ppo-steps", type=int, default=5120)
     parser.add_argument("--dqn-steps", type=int, default=2000)
     parser.add_argument("--dqn-starts", type=int, default=100)
-    parser.add_argument("--repeats", type=int, default=2, help="runs of each measurement per side")
+    parser.add_argument("--repeats", type=int, default=3, help="runs of each measurement per side")
     parser.add_argument("--algos", default="ppo,dqn")
     parser.add_argument("--out", default=os.path.join(HERE, "results", "atari_vs_sb3.json"))
     args = parser.parse_args()
@@ -328,11 +330,14 @@ def main() -> None:
                       f"load {r['load_avg_1min']})", flush=True)
         row = {side: {"steps_per_s": [r["steps_per_s"] for r in rs],
                       "mean_steps_per_s": round(sum(r["steps_per_s"] for r in rs) / len(rs), 2),
+                      "median_steps_per_s": round(statistics.median(r["steps_per_s"] for r in rs), 2),
                       "steps_per_cpu_s": [r["steps_per_cpu_s"] for r in rs],
                       "mean_steps_per_cpu_s": round(sum(r["steps_per_cpu_s"] for r in rs) / len(rs), 2),
                       "runs": rs} for side, rs in runs.items()}
         row["ratio_ours_over_sb3"] = round(row["ours"]["mean_steps_per_s"]
                                            / row["sb3"]["mean_steps_per_s"], 3)
+        row["ratio_ours_over_sb3_median"] = round(row["ours"]["median_steps_per_s"]
+                                                  / row["sb3"]["median_steps_per_s"], 3)
         row["ratio_ours_over_sb3_per_cpu_s"] = round(row["ours"]["mean_steps_per_cpu_s"]
                                                      / row["sb3"]["mean_steps_per_cpu_s"], 3)
         row["target_1_5x_met"] = row["ratio_ours_over_sb3"] >= 1.5
