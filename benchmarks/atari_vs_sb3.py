@@ -3,7 +3,7 @@ same settings, and the bytes a DQN replay of 100k Atari transitions takes.
 
 Each library runs in its own interpreter, one after the other, never both at once:
 
-- ours: /work/main/.venv (`.venv/bin/python`), rlplaybook with its Breakout presets;
+- ours: the repo's .venv (`.venv/bin/python`), rlplaybook with its Breakout presets;
 - SB3:  benchmarks/.venv-sb3 (a separate venv; peer libraries never go into .venv):
 
       python -m venv benchmarks/.venv-sb3
