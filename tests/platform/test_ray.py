@@ -84,7 +84,7 @@ def test_ray_sweep_five_seeds_then_skip(tmp_path, capsys, local_ray):
         summary = json.load(open(os.path.join(sweep_dir, t["run_dir"], "summary.json")))
         assert summary["time/steps"] == 300 and summary["eval/episodes"] == 2
     assert ray.is_initialized()  # the CLI reused the module's cluster rather than starting one
-    local_ray.assert_loopback_only("ray::run_trial")
+    local_ray.assert_loopback_only("ray::_ray_trial")
     assert cli.main(args) == 1
     m2 = json.load(open(os.path.join(sweep_dir, "sweep.json")))
     assert sorted(t["status"] for t in m2["trials"]) == ["failed"] * 5 + ["skipped"] * 5

@@ -167,6 +167,6 @@ def test_a_local_ray_sweep_listens_only_on_loopback(tmp_path):
     assert proc.returncode == 0, err
     assert "3 done" in out and "beyond loopback" not in err
     names = {name for name, *_ in seen}
-    assert {"gcs_server", "raylet", "ray::run_trial"} <= names or \
+    assert {"gcs_server", "raylet", "ray::_ray_trial"} <= names or \
         {"gcs_server", "raylet", "ray::IDLE"} <= names, seen  # Ray was up and was looked at
     assert {s for s in seen if not s[2].startswith(LOOPBACK)} == set(), seen
