@@ -77,6 +77,27 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
                    help="collect with W Ray env runners, n_envs/W envs each (trainer field "
                         "`ray_workers`; ppo, a2c, dqn, sac, td3)")
     p.add_argument("--ray-address", help="Ray cluster for --ray-workers (default: a local Ray)")
+    p.add_argument("--dataset", metavar="ID",
+                   help="learn offline from Minari dataset ID (trainer field `dataset`; bc, td3bc, iql, "
+                        "cql; --env defaults to the dataset's; --steps counts gradient steps)")
+    p.add_argument("--init-from", metavar="RUN_DIR[:PART]",
+                   help="warm start from RUN_DIR's weights, PART policy, critic, encoder or all (default); "
+                        "spaces must match; an offline learner then fine-tunes online, replay seeded "
+                        "with RUN_DIR's dataset (trainer field `init_from`)")
+
+    p = sub.add_parser("collect", help="record a run's agent (or random actions) into a Minari dataset")
+    p.add_argument("source", metavar="RUN_DIR|random", help="a run directory (its greedy policy) or 'random'")
+    p.add_argument("--env", help="env id (random: required; a run: defaults to, and must be, the run's)")
+    p.add_argument("--episodes", type=int, required=True, help="whole episodes to record")
+    perturb = p.add_mutually_exclusive_group()
+    perturb.add_argument("--noise", type=float, metavar="SIGMA",
+                         help="Gaussian action noise, SIGMA x the action half-range (Box actions)")
+    perturb.add_argument("--epsilon", type=float, metavar="E", help="a random action with probability E")
+    p.add_argument("--out", required=True, metavar="NAMESPACE/NAME-v0",
+                   help="dataset id, written under MINARI_DATASETS_PATH (default ~/.minari/datasets)")
+    p.add_argument("--seed", type=int, default=0, help="episode i is reset with SEED + i (default 0)")
+    p.add_argument("--checkpoint", help="a checkpoint file of RUN_DIR (default: the latest)")
+    p.add_argument("--json", action="store_true")
 
     p = sub.add_parser("eval", help="reload a run's agent and evaluate it (greedy, or sampled as "
                        "the run's eval_deterministic says)")
@@ -196,20 +217,30 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise RLPlaybookError("--allow-config-change goes with --resume RUN_DIR")
     if args.resume:
         if (args.algo or args.env or sets or args.config or args.seed is not None
-                or args.ray_workers is not None):
+                or args.ray_workers is not None or args.dataset or args.init_from):
             raise RLPlaybookError("--resume takes only --steps and --ray-address (the run's config.yaml "
                                   "holds the rest)")
         summary, run_dir = run.resume(args.resume, total_steps=args.steps,
                                       allow_config_change=args.allow_config_change,
                                       ray_address=args.ray_address)
     else:
-        flags = {"seed": args.seed, "total_steps": args.steps, "ray_workers": args.ray_workers}
+        flags = {"seed": args.seed, "total_steps": args.steps, "ray_workers": args.ray_workers,
+                 "dataset": args.dataset, "init_from": args.init_from}
         spec = run.resolve(args.algo, args.env, args.config, sets, flags)
         if args.ray_address and not spec.trainer.ray_workers:  # a cluster named: one runner at least
             spec = run.resolve(args.algo, args.env, args.config, sets, {**flags, "ray_workers": 1})
         summary, run_dir = run.train(spec, args.run_dir, overwrite=args.overwrite,
                                      ray_address=args.ray_address)
     _print_result({**summary, "run_dir": run_dir}, args.json)
+    return 0
+
+
+def cmd_collect(args: argparse.Namespace) -> int:
+    from rlplaybook.offline.collect import collect
+
+    result = collect(args.source, args.out, args.episodes, args.env, args.noise, args.epsilon, args.seed,
+                     args.checkpoint)
+    _print_result(result, args.json)
     return 0
 
 
@@ -360,6 +391,7 @@ COMMANDS = {"train": cmd_train, "eval": cmd_eval, "solve": cmd_solve, "bandit": 
             "plot": cmd_plot, "list": cmd_list, "probe": cmd_probe}
 COMMANDS.update(sweep=cmd_sweep, compare=cmd_compare, report=cmd_report)
 COMMANDS.update(curves=cmd_curves, export=cmd_export)
+COMMANDS.update(collect=cmd_collect)
 
 
 def _print_result(result: dict, as_json: bool) -> None:

@@ -30,6 +30,8 @@ REPLAY = {**NET, "learning_starts": 16, "batch_size": 8, "buffer_size": 256, "lo
           "gradient_steps": 1}
 MODEL = {"ensemble_size": 2, "model_hidden_sizes": (8,), "model_max_epochs": 1, "buffer_size": 256,
          "env_kwargs": {"max_episode_steps": 20}}
+# offline learners are built on a dataset (the fixture below writes it) and driven online here
+OFFLINE = {**REPLAY, "dataset": "contract/pendulum-random-v0"}
 # algorithm -> (env, --set overrides): small enough that each reaches an update in ~100 steps
 CASES = {
     "random": (CARTPOLE, {}),
@@ -47,15 +49,35 @@ CASES = {
                        "random_steps": 16, "refit_every": 16}),
     "mbpo": (PENDULUM, {**MODEL, **REPLAY, "model_refresh_every": 16, "rollout_starts": 16,
                         "rollout_length": 1, "gradient_steps": 1}),
+    "sac-mve": (PENDULUM, {**MODEL, **REPLAY, "model_refresh_every": 16, "mve_horizon": 2}),
+    "td3-mve": (PENDULUM, {**MODEL, **REPLAY, "model_refresh_every": 16, "mve_horizon": 2}),
     "dreamer": (PIXELS, {"deter_size": 8, "stoch_size": 4, "hidden_size": 8, "cnn_depth": 2,
                          "batch_size": 2, "sequence_length": 4, "imagination_horizon": 3,
                          "learning_starts": 16, "buffer_size": 256, "train_every": 8, "log_every": 8,
                          "pretrain_steps": 1}),
+    "smdp-q-learning": ("rlplaybook/FourRooms-v0", {}),
+    "intra-option-q-learning": ("rlplaybook/FourRooms-v0", {}),
+    "option-critic": ("rlplaybook/FourRooms-v0", {}),
+    "bc": (PENDULUM, OFFLINE),
+    "td3bc": (PENDULUM, OFFLINE),
+    "iql": (PENDULUM, OFFLINE),
+    "cql": (PENDULUM, {**OFFLINE, "n_actions": 2}),
 }
 NO_UPDATE = {"random"}  # learns nothing, so reports nothing
 # its model fit (model_based/ensemble.fit_ensemble) steps without a finiteness check
 NO_NAN_SKIP = {"mpc"}
 N_ENVS = 2
+
+
+@pytest.fixture(scope="module", autouse=True)
+def offline_dataset(tmp_path_factory):
+    """The dataset the offline learners are built on (one random Pendulum episode)."""
+    from rlplaybook.offline.collect import collect
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MINARI_DATASETS_PATH", str(tmp_path_factory.mktemp("minari")))
+        collect("random", OFFLINE["dataset"], 1, PENDULUM)
+        yield
 
 
 def test_every_registered_algorithm_has_a_case():

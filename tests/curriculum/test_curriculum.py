@@ -135,7 +135,7 @@ def test_goal_curriculum_with_dqn_her_runs(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0, 1, 2])
 def test_adaptive_curriculum_holds_success_near_the_target_in_a_run(tmp_path, seed):
     # A random walker on a 9x9 grid (50-step episodes) with start-near-the-goal resets: its
     # success falls with d (0 at d = 1), so the scheduler must find and hold the d where

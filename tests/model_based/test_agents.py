@@ -1,5 +1,5 @@
 """MPC and MBPO through the run builder: metric keys, checkpoint round trips, the known
-reward, and clear errors for bad input (fast; the learning tests are in test_learning.py)."""
+reward, and clear errors for bad input (fast; the learning tests are in test_mpc_learning.py and test_mbpo_learning.py)."""
 
 from __future__ import annotations
 

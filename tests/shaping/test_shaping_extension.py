@@ -125,6 +125,7 @@ def test_value_potential_runs_with_ppo_and_logs_the_share(tmp_path):
     assert alphas[0] > alphas[-1] == pytest.approx(0.0)  # annealed to 0 by half-way
 
 
+BUDGET = 10_000
 N = 10  # sparse 10x10 grid: reward 1 only in the far corner, 0 elsewhere
 GRID = {"env_kwargs": {"size": [N, N], "goals": [[N - 1, N - 1, 1.0]]}, "alpha": 0.5, "epsilon": 0.1,
         "gamma": 0.99, "eval_every": 500, "eval_episodes": 1, **QUIET}
@@ -134,7 +135,7 @@ def solve_grid(tmp_path, seed, shaping):
     sets = {**GRID, "seed": seed}
     if shaping:
         sets.update({"shaping": "distance", "shaping_alpha": 1.0, "shaping_schedule": "constant"})
-    spec = run.resolve("q-learning", "rlplaybook/GridWorld-v0", sets=sets, flags={"total_steps": 10_000})
+    spec = run.resolve("q-learning", "rlplaybook/GridWorld-v0", sets=sets, flags={"total_steps": BUDGET})
     _, run_dir = run.train(spec, str(tmp_path / f"{shaping}-{seed}"), console=False)
     rows = [json.loads(x) for x in open(f"{run_dir}/metrics.jsonl")]
     evals = [r for r in rows if "eval/return_mean" in r]
@@ -146,17 +147,21 @@ def solve_grid(tmp_path, seed, shaping):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0, 1, 2])
 def test_distance_shaping_solves_a_sparse_grid_sooner_with_the_same_optimal_policy(tmp_path, seed):
     plain_at, plain_final, plain_agent = solve_grid(tmp_path, seed, False)
     shaped_at, shaped_final, shaped_agent = solve_grid(tmp_path, seed, True)
-    # measured (steps to the first optimal greedy evaluation): plain 7500 / 6500, shaped 3000 / 500
+    # measured (steps to the first optimal greedy evaluation, seeds 0 / 1 / 2): plain 7500 /
+    # 6500 / not within the 10,000-step budget, shaped 3000 / 500 / 500. A plain run that never
+    # solves counts as the budget; the final greedy policies that walk a shortest path (shaped:
+    # every seed) must be optimal in the unshaped MDP, as potential-based shaping promises.
     print(f"seed {seed}: greedy shortest path first at {plain_at} steps plain, {shaped_at} shaped")
-    assert plain_at is not None and shaped_at is not None
-    assert shaped_at <= 0.5 * plain_at
+    assert shaped_at is not None
+    assert shaped_at <= 0.5 * (plain_at if plain_at is not None else BUDGET)
     env = GridWorldEnv(size=(N, N), goals={(N - 1, N - 1): 1.0})
     optimal = value_iteration(MDP.from_gymnasium(env, gamma=0.99), tol=1e-10)
-    for final, agent in ((plain_final, plain_agent), (shaped_final, shaped_agent)):
+    finals = [(shaped_final, shaped_agent)] + ([(plain_final, plain_agent)] if plain_at is not None else [])
+    for final, agent in finals:
         assert final["eval/return_mean"] == 1.0 and final["eval/len_mean"] == 2 * (N - 1)
         s = 0  # every greedy action along the final path is optimal in the unshaped MDP
         while s != N * N - 1:

@@ -245,42 +245,50 @@ def test_load_state_dict_rejects_wrong_shapes():
 # -- learning -------------------------------------------------------------------------------------
 
 
+# Each learning claim holds on every one of seeds 0-2 (agent and env seeded alike), judged on
+# the greedy policy after the whole episode budget.
+SEEDS = (0, 1, 2)
+
+
+def greedy_lengths_after(cls, env, episodes: int, cfg: TabularConfig) -> list[int | None]:
+    lengths = []
+    for seed in SEEDS:
+        agent = cls(cfg, env.observation_space, env.action_space, 1, seed)
+        run_episodes(agent, env, episodes, seed=seed)
+        lengths.append(greedy_path_length(agent, env))
+    return lengths
+
+
 def test_q_learning_finds_the_13_step_cliff_path():
     env = gym.make("CliffWalking-v1").unwrapped
-    agent = QLearning(
-        TabularConfig(alpha=0.5, gamma=1.0, epsilon=0.1), env.observation_space, env.action_space, 1, 0
-    )
-    run_episodes(agent, env, 300)
-    assert greedy_path_length(agent, env) == 13
+    cfg = TabularConfig(alpha=0.5, gamma=1.0, epsilon=0.1)
+    assert greedy_lengths_after(QLearning, env, 300, cfg) == [13, 13, 13]
 
 
 @pytest.mark.parametrize("cls", [Sarsa, ExpectedSarsa])
 def test_sarsa_family_learns_shortest_path_on_gridworld(cls):
     env = GridWorldEnv(size=(5, 5), step_reward=-1.0, goals={(4, 4): 0.0}, walls=[(1, 1), (2, 2)])
     optimal = value_iteration(MDP.from_gymnasium(env, gamma=1.0))
-    agent = cls(
-        TabularConfig(alpha=0.5, gamma=1.0, epsilon=0.1), env.observation_space, env.action_space, 1, 0
-    )
-    run_episodes(agent, env, 150)
-    assert greedy_path_length(agent, env) == -optimal.V[0] == 8
+    assert -optimal.V[0] == 8
+    cfg = TabularConfig(alpha=0.5, gamma=1.0, epsilon=0.1)
+    assert greedy_lengths_after(cls, env, 150, cfg) == [8, 8, 8]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("cls", [Sarsa, ExpectedSarsa])
 def test_on_policy_learners_take_the_safe_cliff_path(cls):
     env = gym.make("CliffWalking-v1").unwrapped
-    agent = cls(
-        TabularConfig(alpha=0.5, gamma=1.0, epsilon=0.1), env.observation_space, env.action_space, 1, 0
-    )
-    run_episodes(agent, env, 500)
-    assert greedy_path_length(agent, env) > 13  # Sutton & Barto Example 6.6
+    lengths = greedy_lengths_after(cls, env, 500, TabularConfig(alpha=0.5, gamma=1.0, epsilon=0.1))
+    assert all(n is not None and n > 13 for n in lengths), lengths  # Sutton & Barto Example 6.6
 
 
 def test_td0_converges_to_random_policy_values():
     env = ChainEnv(n_states=7, start=3, small_reward=0.0, large_reward=1.0, terminal_ends=True)
     exact = policy_evaluation(MDP.from_gymnasium(env, gamma=1.0), np.full((8, 2), 0.5)).V
     np.testing.assert_allclose(exact[1:6], np.arange(1, 6) / 6)
-    agent = TD0(TD0Config(alpha=0.02, gamma=1.0, q_init=0.5), env.observation_space, env.action_space, 1, 0)
-    run_episodes(agent, env, 1000)
-    rms = np.sqrt(np.mean((agent.V[1:6] - exact[1:6]) ** 2))
-    assert rms < 0.05
+    errors = []
+    for seed in SEEDS:
+        agent = TD0(TD0Config(alpha=0.02, gamma=1.0, q_init=0.5), env.observation_space, env.action_space, 1, seed)
+        run_episodes(agent, env, 1000, seed=seed)
+        errors.append(float(np.sqrt(np.mean((agent.V[1:6] - exact[1:6]) ** 2))))
+    assert max(errors) < 0.05, errors

@@ -58,6 +58,10 @@ class OffPolicyConfig:
     log_every: int = param(1_000, "env steps between metric lines", min=1)
     replay_in_checkpoint: bool = param(
         True, "save the replay contents with checkpoints (false: smaller files, approximate resume)")
+    record_replay: bool = param(False, "at the end of the run, save the replay as a Minari dataset "
+                                "(offline RL's 'replay' datasets; docs/offline.md)")
+    record_replay_id: str = param("", "its id, namespace/name-v0 (empty: "
+                                  "rlplaybook-replay/ALGO-ENV-sSEED-v0)")
 
     def __post_init__(self) -> None:
         if self.batch_size > self.buffer_size:

@@ -21,7 +21,16 @@ ALGORITHMS: dict[str, str] = {
     "td3": "rlplaybook.algos.td3:TD3",
     "mpc": "rlplaybook.model_based.mpc:MPC",
     "mbpo": "rlplaybook.model_based.mbpo:MBPO",
+    "sac-mve": "rlplaybook.model_based.mve:SACMVE",
+    "td3-mve": "rlplaybook.model_based.mve:TD3MVE",
     "dreamer": "rlplaybook.model_based.dreamer:Dreamer",
+    "smdp-q-learning": "rlplaybook.hierarchy.learners:SMDPQLearning",
+    "intra-option-q-learning": "rlplaybook.hierarchy.learners:IntraOptionQLearning",
+    "option-critic": "rlplaybook.hierarchy.option_critic:OptionCritic",
+    "bc": "rlplaybook.offline.bc:BC",
+    "td3bc": "rlplaybook.offline.td3bc:TD3BC",
+    "iql": "rlplaybook.offline.iql:IQL",
+    "cql": "rlplaybook.offline.cql:CQL",
 }
 
 

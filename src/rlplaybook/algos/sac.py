@@ -153,14 +153,23 @@ class SAC(OffPolicyAgent):
         return self.box.to_unit(action)
 
     # ---- learning -------------------------------------------------------------------
+    def policy_step(self, obs: torch.Tensor, alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """a ~ pi(.|s) and the entropy term alpha log pi(a|s) that a soft value subtracts."""
+        action, log_prob = self.actor(obs).rsample_with_log_prob()
+        return action, alpha * log_prob
+
+    def bootstrap(self, next_obs: torch.Tensor, alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The soft value V(s') = E[min_j Q_target_j(s', a') - alpha log pi(a'|s')] (Haarnoja et
+        al. 2018) and the a' it drew; model value expansion overrides it (model_based/mve.py)."""
+        next_action, penalty = self.policy_step(next_obs, alpha)
+        return self.critic_target(next_obs, next_action).min(0).values - penalty, next_action
+
     def learn(self, batch, record: bool) -> dict[str, torch.Tensor]:
         c = self.config
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():
-            next_action, next_log_prob = self.actor(batch.next_obs).rsample_with_log_prob()
-            next_q = self.critic_target(batch.next_obs, next_action).min(0).values
-            # soft Bellman target (Haarnoja et al. 2018): V(s') = E[Q(s', a') - alpha log pi(a'|s')]
-            target = batch.rewards + batch.discounts * (next_q - alpha * next_log_prob)
+            next_value, next_action = self.bootstrap(batch.next_obs, alpha)
+            target = batch.rewards + batch.discounts * next_value
         q = self.critic(batch.obs, batch.actions)  # [2, B], both critics in one pass
         td_error = q - target
         critic_losses = (batch.weights * td_error.pow(2)).mean(1)

@@ -93,16 +93,26 @@ class TD3(OffPolicyAgent):
         return self.box.to_unit(action)
 
     # ---- learning -------------------------------------------------------------------
+    def policy_step(self, obs: torch.Tensor) -> tuple[torch.Tensor, float]:
+        """Target policy smoothing: a' = clip(mu_target(s') + clip(noise, -c, c), -1, 1); a
+        deterministic policy pays no entropy term (0)."""
+        c = self.config
+        target_action = self.actor_target(obs)  # obs may be a Dict of tensors: take B from the action
+        noise = (torch.randn(target_action.shape) * c.target_policy_noise).clamp(
+            -c.target_noise_clip, c.target_noise_clip)
+        return (target_action + noise).clamp(-1.0, 1.0), 0.0
+
+    def bootstrap(self, next_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """min_j Q_target_j(s', a') at the smoothed target action, and that a'; model value
+        expansion overrides it (model_based/mve.py)."""
+        next_action, _ = self.policy_step(next_obs)
+        return self.critic_target(next_obs, next_action).min(0).values, next_action
+
     def learn(self, batch, record: bool) -> dict[str, torch.Tensor]:
         c = self.config
         with torch.no_grad():
-            # target policy smoothing: clipped noise on the target action
-            noise = (torch.randn_like(batch.actions) * c.target_policy_noise).clamp(
-                -c.target_noise_clip, c.target_noise_clip)
-            next_action = (self.actor_target(batch.next_obs) + noise).clamp(-1.0, 1.0)
             # clipped double-Q target y = r + gamma (1 - terminated) min_j Q_target_j(s', a')
-            next_q = self.critic_target(batch.next_obs, next_action).min(0).values
-            target = batch.rewards + batch.discounts * next_q
+            target = batch.rewards + batch.discounts * self.bootstrap(batch.next_obs)[0]
         q = self.critic(batch.obs, batch.actions)  # [2, B]
         td_error = q - target
         critic_losses = (batch.weights * td_error.pow(2)).mean(1)

@@ -164,15 +164,14 @@ def _with_final_obs(next_obs: Any, info: dict, done: np.ndarray) -> Any:
     final = info.get("final_obs")
     if final is None:
         return next_obs
+    rows = np.flatnonzero(done)
     if isinstance(next_obs, dict):
         out = {k: v.copy() for k, v in next_obs.items()}
-        for i in np.flatnonzero(done):
-            for k in out:
-                out[k][i] = final[i][k]
+        for k in out:
+            out[k][rows] = np.stack([final[i][k] for i in rows])
         return out
-    out = next_obs.copy()
-    for i in np.flatnonzero(done):
-        out[i] = final[i]
+    out = next_obs.copy()  # next_obs is what the agent acts on next: left as it is
+    out[rows] = np.stack(list(final[rows]))
     return out
 
 

@@ -12,7 +12,14 @@ result says which mode produced it (`eval/deterministic`).
 result does not depend on which env finishes first). Whatever else an evaluation reports
 about those episodes comes through an `EvalObserver`: it names a per-step info key to sum
 over each counted episode and turns the sums into metrics of the same result (the
-constraint extension's `eval/cost_return`)."""
+constraint extension's `eval/cost_return`).
+
+A Trainer evaluates many times with the same seed: `EvalEnvs` keeps its env set between
+evaluations instead of building one each time (k + 1 `gym.make` calls per evaluation: model
+and ROM loads for MuJoCo and Atari), and starts every evaluation from a plain-data snapshot taken right after
+the first `reset(seed)`, so a wrapper that keeps state across episodes cannot make a later
+evaluation see other start states than a freshly built env would (envs whose state is not
+plain data are reset with the seed again instead)."""
 
 from __future__ import annotations
 
@@ -74,6 +81,48 @@ def _step_values(info: dict, key: str, done: np.ndarray) -> np.ndarray:
     return out
 
 
+class EvalEnvs:
+    """The evaluation env set of one run, built on first use and kept (module docstring);
+    `make_vec_env`'s arguments. `close()` releases it (a later evaluation builds it again)."""
+
+    def __init__(self, env_id: str, env_kwargs: dict | None = None, frame_stack: int = 1,
+                 wrap: Callable[[Any, int], Any] | None = None, env_imports: Sequence[str] = (),
+                 env_wrappers: Sequence[Any] = (), drop_obs_keys: Sequence[str] = (),
+                 atari_wrappers: str = "auto", vectorization: str = "auto") -> None:
+        self.env_id = env_id
+        self.options = dict(env_kwargs=env_kwargs, frame_stack=frame_stack, wrap=wrap,
+                            env_imports=env_imports, env_wrappers=env_wrappers,
+                            drop_obs_keys=drop_obs_keys, atari_wrappers=atari_wrappers,
+                            vectorization=vectorization)
+        self.envs: Any = None
+        self._start: tuple[int, list[Any], Any] | None = None  # (seed, snapshots, first obs)
+
+    def start(self, n_envs: int, seed: int, remember: bool = True) -> tuple[Any, Any]:
+        """(envs, first observation) of `n_envs` envs as `reset(seed=seed)` leaves them
+        (`remember=False`: an env set used once, so no snapshot is taken)."""
+        if self.envs is None or self.envs.num_envs != n_envs:
+            self.close()
+            self.envs = make_vec_env(self.env_id, n_envs, default_time_limit=EVAL_TIME_LIMIT,
+                                     training=False, **self.options)
+        if self._start is not None and self._start[0] == seed:
+            self.envs.call("restore_snapshot", self._start[1])
+            return self.envs, _copy(self._start[2])
+        obs, _ = self.envs.reset(seed=seed)
+        snaps = list(self.envs.call("snapshot")) if remember and hasattr(self.envs, "call") else []
+        captured = len(snaps) == n_envs and all("state" in snap for snap in snaps)
+        self._start = (seed, [snap["state"] for snap in snaps], _copy(obs)) if captured else None
+        return self.envs, obs
+
+    def close(self) -> None:
+        if self.envs is not None:
+            self.envs.close()
+        self.envs, self._start = None, None
+
+
+def _copy(obs: Any) -> Any:
+    return {k: v.copy() for k, v in obs.items()} if isinstance(obs, dict) else obs.copy()
+
+
 def evaluate(
     agent: Any,
     env_id: str,
@@ -90,23 +139,27 @@ def evaluate(
     drop_obs_keys: Sequence[str] = (),
     atari_wrappers: str = "auto",
     deterministic: bool = True,
+    vectorization: str = "auto",
+    env_set: EvalEnvs | None = None,
 ) -> dict[str, float]:
     """Greedy episodes (`deterministic=False`: actions sampled from the policy, see the module
     docstring); metrics under `prefix/` (held-out evaluations use their own).
     `env_imports`, `env_wrappers`, `drop_obs_keys`: the run's trainer fields of those names
-    (`envs.sources.env_options(cfg)`), so the evaluation env is built like the training one."""
+    (`envs.sources.env_options(cfg)`), so the evaluation env is built like the training one.
+    `env_set`: a kept `EvalEnvs` to evaluate on (its own build arguments then replace
+    `env_id` ... `vectorization`); without one, an env set is built and closed here."""
     rng = None
     if not deterministic:
         check_sampled_evaluation(agent)
         rng = sampling_rng(seed)
     k = min(episodes, max_parallel)
     quota = np.array([episodes // k + (i < episodes % k) for i in range(k)])
-    envs = make_vec_env(env_id, k, env_kwargs, default_time_limit=EVAL_TIME_LIMIT,
-                        frame_stack=frame_stack, wrap=wrap, env_imports=env_imports,
-                        env_wrappers=env_wrappers, drop_obs_keys=drop_obs_keys,
-                        atari_wrappers=atari_wrappers, training=False)
+    own = env_set is None
+    if own:
+        env_set = EvalEnvs(env_id, env_kwargs, frame_stack, wrap, env_imports, env_wrappers,
+                           drop_obs_keys, atari_wrappers, vectorization)
     try:
-        obs, _ = envs.reset(seed=seed)
+        envs, obs = env_set.start(k, seed, remember=not own)
         returns: list[float] = []
         lengths: list[int] = []
         successes: list[float] = []
@@ -153,7 +206,8 @@ def evaluate(
                 for key in keys:
                     running[key][i] = 0.0
     finally:
-        envs.close()
+        if own:
+            env_set.close()
     r = np.asarray(returns)
     out = {
         f"{prefix}/return_mean": float(r.mean()) if r.size else float("nan"),

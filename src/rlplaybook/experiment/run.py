@@ -25,9 +25,10 @@ import torch
 import yaml
 
 from rlplaybook.algos.registry import get_algorithm
+from rlplaybook.core.agent import innermost
 from rlplaybook.core.config import apply_overrides, fields_of, load_yaml, safe_yaml, to_dict, validate
 from rlplaybook.core.errors import CheckpointError, ConfigError, unknown
-from rlplaybook.envs.make import check_env_id, make_env, make_vec_env
+from rlplaybook.envs.make import check_env_id, check_vectorization, make_env, make_vec_env
 from rlplaybook.envs.sources import (
     bind_env,
     check_obs_space,
@@ -40,7 +41,7 @@ from rlplaybook.experiment.callbacks import Callback, CheckpointCallback, EvalCa
 from rlplaybook.experiment.checkpoint import atomic_write_text, latest_checkpoint, load_checkpoint
 from rlplaybook.experiment.collector import VectorEnvCollector
 from rlplaybook.experiment.evaluation import check_sampled_evaluation, eval_seed, evaluate
-from rlplaybook.experiment.extensions import build_extensions, extension_classes
+from rlplaybook.experiment.extensions import Extension, build_extensions, extension_classes
 from rlplaybook.experiment.guards import safe_name, scale_learning_rates
 from rlplaybook.experiment.rundir import (
     LOCK_NAME,
@@ -109,6 +110,9 @@ def resolve(
         raise ConfigError("no algorithm given: name one, e.g. `rlplaybook train ppo --env ...`")
     cls = get_algorithm(algo)
     env = env if env is not None else file_env
+    if env is None:  # an offline run's env is its dataset's (offline/datasets.py)
+        env = _dataset_env({**file_data, **dict(sets or {}), **{k: v for k, v in (flags or {}).items()
+                                                                if v is not None}}.get("dataset"))
     if env is None or (isinstance(env, str) and not env):
         raise ConfigError("no env given: pass --env ENV_ID (see `rlplaybook list envs`)")
     env, python_only = env_source(env)  # a Python object is registered under a generated id
@@ -156,6 +160,8 @@ def resolve(
     if imports != trainer.env_imports:
         trainer = replace(trainer, env_imports=imports)
     check_env_id(env, trainer.env_imports, trainer.env_python_only)
+    check_vectorization(env, trainer)  # vectorization=native on an env without one: say so now
+    check_offline(cls, algo, trainer)
     if not trainer.eval_deterministic:
         check_sampled_evaluation(cls, algo)
     parse_wrappers(trainer.env_wrappers)  # bad entries: ConfigError now, not in a worker
@@ -177,9 +183,39 @@ def resolve(
     return spec
 
 
+def _dataset_env(dataset: Any) -> str | None:
+    if not dataset:
+        return None
+    from rlplaybook.offline.datasets import dataset_env_id
+
+    return dataset_env_id(str(dataset))
+
+
+def check_offline(cls: type, algo: str, trainer: TrainerConfig) -> None:
+    """An offline algorithm needs a dataset and an online one refuses it (one line each)."""
+    from rlplaybook.offline import OFFLINE_ALGORITHMS
+
+    if getattr(cls, "offline", False) and not trainer.dataset and not trainer.init_from:
+        raise ConfigError(f"{algo} learns offline from a dataset: pass --dataset NAMESPACE/NAME-v0 "
+                          "(build one with `rlplaybook collect`), or --init-from RUN_DIR to fine-tune online")
+    if not trainer.dataset:
+        return
+    if not getattr(cls, "offline", False):
+        raise ConfigError(f"--dataset {trainer.dataset!r} needs an offline algorithm (allowed: "
+                          f"{', '.join(OFFLINE_ALGORITHMS)}); {algo} learns online")
+    if trainer.ray_workers:
+        raise ConfigError(f"--dataset {trainer.dataset!r} with ray_workers={trainer.ray_workers}: an offline "
+                          "run collects nothing (allowed: ray_workers=0)")
+    from rlplaybook.offline.datasets import require_dataset
+
+    require_dataset(trainer.dataset)  # unknown: the one-line error lists what exists
+
+
 def env_wrap(spec: RunSpec, training: bool, extensions: Sequence[Any] | None = None):
     """`wrap(env, index)` applying every enabled extension's env wrappers (None: none)."""
     exts = build_extensions(spec) if extensions is None else extensions
+    # only extensions that wrap count: any wrap needs sub-envs (no native vector env)
+    exts = [ext for ext in exts if type(ext).wrap_env is not Extension.wrap_env]
     if not exts:
         return None
 
@@ -210,6 +246,11 @@ def make_collector(spec: RunSpec, extensions: Sequence[Any] | None = None,
         from rlplaybook.distributed.rollouts import RayCollector
 
         return RayCollector(spec, ray_address)
+    if spec.trainer.dataset:  # offline: batches of dataset transitions (offline/collector.py)
+        from rlplaybook.offline.collector import DatasetCollector
+        from rlplaybook.offline.datasets import load_transitions
+
+        return DatasetCollector(load_transitions(spec.trainer.dataset))
     return VectorEnvCollector(make_train_envs(spec, extensions))
 
 
@@ -231,6 +272,24 @@ def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
             probe = wrap(probe, 0)
         check_obs_space(probe.observation_space, spec.env)  # Text keys: name the way out
         cls.check_spaces(probe.observation_space, probe.action_space)
+        data = None
+        if spec.trainer.dataset:  # checked against the env's spaces before anything is written
+            from rlplaybook.offline.datasets import load_transitions
+
+            changing = [ext.key for ext in exts if type(ext).wrap_agent is not Extension.wrap_agent]
+            if changing:  # their transforms see an env's transition stream, not a dataset's batches
+                raise ConfigError(f"--dataset {spec.trainer.dataset!r}: {', '.join(changing)} change(s) "
+                                  "what an online agent learns from; an offline run learns the dataset as "
+                                  "it is (turn them off)")
+
+            data = load_transitions(spec.trainer.dataset, probe.observation_space, probe.action_space,
+                                    spec.env)
+        if getattr(spec.agent, "record_replay", False):  # spaces a dataset can hold, before training
+            from rlplaybook.offline.collect import replay_dataset_id
+            from rlplaybook.offline.datasets import check_spaces as check_dataset_spaces
+
+            check_dataset_spaces(str(replay_dataset_id(spec)), probe.observation_space, probe.action_space,
+                                 None, None, spec.env)
         # thread count first: initialisation results depend on it, not only speed
         torch.set_num_threads(spec.trainer.torch_threads)
         torch.manual_seed(spec.trainer.seed)
@@ -245,6 +304,8 @@ def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
                               "lower the sizes (buffer_size, n_steps, n_envs, hidden_sizes, ...)") from None
         if hasattr(agent, "bind_env"):  # HER relabels with the env's own compute_reward
             agent.bind_env(probe)
+        if data is not None:  # offline: the dataset's statistics (TD3+BC's state normalisation)
+            agent.bind_dataset(data)
         for ext in exts:
             agent = ext.wrap_agent(agent, probe.observation_space, probe.action_space)
         return agent
@@ -286,8 +347,14 @@ def train(
     cluster of a run with `ray_workers` (default: RAY_ADDRESS, else a local loopback Ray)."""
     run_dir = run_dir or default_run_dir(spec)
     replacing = check_target(run_dir, overwrite)
+    if getattr(spec.agent, "record_replay", False):  # its dataset is written at the run's end
+        from rlplaybook.offline.collect import check_record_replay
+
+        check_record_replay(spec)
     extensions = build_extensions(spec)
     agent = build_agent(spec, extensions)
+    if spec.trainer.init_from:  # before the run directory exists: a mismatch leaves nothing
+        warm_start_agent(agent, spec)
     created = not os.path.exists(run_dir)
     os.makedirs(run_dir, exist_ok=True)
     lock = RunLock(run_dir)
@@ -310,6 +377,20 @@ def train(
     finally:
         collector.close()
         lock.release()
+
+
+def warm_start_agent(agent: Any, spec: RunSpec) -> dict[str, Any]:
+    """--init-from: the source run's weights (experiment/transfer.py); an offline learner going
+    online also gets the source's dataset in its replay."""
+    from rlplaybook.experiment.transfer import parse_init_from, seed_replay, warm_start
+
+    parse_init_from(spec.trainer.init_from)
+    info = warm_start(agent, spec.trainer.init_from, spaces_signature(spec))
+    if info["dataset"] and not spec.trainer.dataset and getattr(innermost(agent), "offline", False):
+        from rlplaybook.offline.datasets import load_transitions
+
+        info["seeded"] = seed_replay(agent, load_transitions(info["dataset"]))
+    return info
 
 
 def _remove_empty_run_dir(run_dir: str) -> None:
@@ -452,6 +533,12 @@ def _run(spec, agent, collector, logger, run_dir, callbacks, extensions,
         for ext in extensions:
             summary.update(ext.summary())
         summary["memory/peak_rss_mb"] = peak_rss_mb()
+        if getattr(spec.agent, "record_replay", False) and not trainer.interrupted:
+            from rlplaybook.offline.collect import replay_dataset_id, save_replay
+
+            inner = innermost(agent)
+            summary.update(save_replay(inner, replay_dataset_id(spec), spec.env, inner.obs_space,
+                                       inner.action_space, spec.algo))
         if not trainer.interrupted:
             trainer.save_checkpoint(final=True, summary=summary)
     finally:

@@ -31,7 +31,7 @@ from rlplaybook.experiment.checkpoint import (
     step_checkpoint_name,
 )
 from rlplaybook.experiment.collector import Collector, VectorEnvCollector
-from rlplaybook.experiment.evaluation import eval_seed, evaluate
+from rlplaybook.experiment.evaluation import EvalEnvs, eval_seed, evaluate
 from rlplaybook.experiment.guards import (
     NonFiniteError,
     StopSignals,
@@ -48,7 +48,10 @@ class TrainerConfig:
     seed: int = param(0, "seed for envs, numpy and torch", min=0)
     total_steps: int = param(100_000, "env steps to train, all envs together (--steps)", min=1)
     n_envs: int = param(1, "parallel envs in the vector env", min=1, max=4096)
-    vectorization: Literal["sync", "async"] = param("sync", "vector env kind (async: subprocesses)")
+    vectorization: Literal["auto", "sync", "async", "native"] = param(
+        "auto", "vector env backend: sync (in process), async (subprocesses), native (gymnasium's "
+        "vectorised implementation: CartPole), auto (native where the env has one, n_envs >= 2 and "
+        "no wrapper needs sub-envs, else sync; the same episodes either way; envs/make.py)")
     eval_every: int = param(0, "env steps between evaluations (0: only the final one)", min=0)
     eval_episodes: int = param(10, "episodes per evaluation", min=1)
     eval_deterministic: bool = param(True, "evaluate the greedy action; false: actions sampled from "
@@ -86,6 +89,10 @@ class TrainerConfig:
                                  min=0.0, max=1.0, min_exclusive=True)
     nan_rollbacks: int = param(1, "rollbacks allowed before a non-finite run stops with an error",
                                min=0)
+    dataset: str = param("", "Minari dataset id to learn from offline (--dataset; offline algorithms: "
+                         "bc, td3bc, iql, cql); total_steps then counts gradient steps")
+    init_from: str = param("", "warm start from a run's weights: RUN_DIR[:policy|critic|encoder|all] "
+                           "(--init-from; experiment/transfer.py)")
     ray_workers: int = param(0, "Ray env-runner actors that collect the experience, n_envs/ray_workers "
                              "envs each (0: the in-process vector env; --ray-workers)", min=0, max=4096)
     ray_collect_steps: int = param(64, "with ray_workers, off-policy: vector steps each runner collects "
@@ -137,9 +144,22 @@ class Trainer:
         self.env_nan_count = 0  # env steps with NaN/inf rewards or observations
         self.rollbacks = 0
         self.interrupted: str | None = None
+        self._eval_envs: EvalEnvs | None = None
 
     # ---- the loop -------------------------------------------------------------------
     def train(self) -> dict[str, Any]:
+        try:
+            return self._train()
+        finally:
+            self.close_eval_envs()
+
+    def close_eval_envs(self) -> None:
+        """Release the kept evaluation envs (a later `evaluate` builds them again)."""
+        if self._eval_envs is not None:
+            self._eval_envs.close()
+            self._eval_envs = None
+
+    def _train(self) -> dict[str, Any]:
         cfg, agent, collector = self.config, self.agent, self.collector
         torch.set_num_threads(cfg.torch_threads)
         per_episode = getattr(agent, "per_episode_logging", False)
@@ -303,10 +323,11 @@ class Trainer:
     def evaluate(self, episodes: int | None = None) -> dict[str, float]:
         from rlplaybook.envs.sources import env_options
 
+        if self._eval_envs is None:  # built once, kept between evaluations (evaluation.py)
+            self._eval_envs = EvalEnvs(self.env_id, wrap=self.eval_wrap, **env_options(self.config))
         result = evaluate(self.agent, self.env_id, episodes or self.config.eval_episodes,
-                          seed=eval_seed(self.config.seed), wrap=self.eval_wrap,
-                          observers=self.eval_observers, deterministic=self.config.eval_deterministic,
-                          **env_options(self.config))
+                          seed=eval_seed(self.config.seed), observers=self.eval_observers,
+                          deterministic=self.config.eval_deterministic, env_set=self._eval_envs)
         result["time/wall_clock"] = self.wall_clock()
         self.last_eval = result
         self.logger.log(result, self.steps)

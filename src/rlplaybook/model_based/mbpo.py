@@ -19,30 +19,24 @@ the env's known one (reward=env, model_based.mpc.KNOWN_REWARDS).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import torch
 from gymnasium import spaces
 
 from rlplaybook.algos.sac import SAC, SACConfig
 from rlplaybook.buffers.replay import ReplayBatch
-from rlplaybook.core.agent import Transition
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError, EnvError
-from rlplaybook.model_based.ensemble import EnsembleConfig, ProbabilisticEnsemble, fit_ensemble, replay_arrays
-from rlplaybook.model_based.mpc import known_reward_for, unit_to_env
+from rlplaybook.model_based.replay_dynamics import ReplayDynamics, ReplayDynamicsConfig
 
 
 @dataclass
-class MBPOConfig(SACConfig, EnsembleConfig):
+class MBPOConfig(SACConfig, ReplayDynamicsConfig):
     rollout_length: int = param(1, "model rollout length K (suggested: 1-5)", min=1)
     imagined_ratio: float = param(5.0, "imagined transitions per real one in each SAC batch", min=0.0)
-    model_refresh_every: int = param(250, "env steps between model refits and imagined-data refreshes "
-                                     "(suggested: 250-1000)", min=1)
     rollout_starts: int = param(2_000, "real start states of the model rollouts per refresh", min=1)
     imagined_retain: int = param(4, "refreshes of imagined data kept", min=1)
-    reward: Literal["learned", "env"] = param("learned", "learned reward head, or the env's own "
-                                              "(Pendulum-v1)")
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -54,13 +48,13 @@ class MBPOConfig(SACConfig, EnsembleConfig):
                               "are not supported")
 
 
-class MBPO(SAC):
+class MBPO(ReplayDynamics, SAC):
     name = "mbpo"
     Config = MBPOConfig
     trainer_defaults: dict[str, Any] = {"n_envs": 1, "total_steps": 20_000}
     reward_streams = frozenset({"reward"})  # its update has no cost critic (SAC's cost_critic refused)
-    checkpointed = SAC.checkpointed + ("model", "model_optimizer", "imagined_obs", "imagined_actions",
-                                       "imagined_rewards", "imagined_next_obs")
+    checkpointed = SAC.checkpointed + ReplayDynamics.dynamics_checkpointed + (
+        "imagined_obs", "imagined_actions", "imagined_rewards", "imagined_next_obs")
     probe_settings: dict[str, Any] = {**SAC.probe_settings, "model_hidden_sizes": (32, 32),
                                       "model_refresh_every": 250}
 
@@ -68,75 +62,34 @@ class MBPO(SAC):
     def check_spaces(cls, obs_space, action_space) -> None:
         super().check_spaces(obs_space, action_space)
         if not isinstance(obs_space, spaces.Box) or len(obs_space.shape) != 1:
-            raise EnvError(f"mbpo models flat vector states: needs a 1-D Box observation space, "
+            raise EnvError(f"{cls.name} models flat vector states: needs a 1-D Box observation space, "
                            f"got {obs_space}")
 
     def __init__(self, config: MBPOConfig, obs_space, action_space, n_envs: int, seed: int,
                  total_steps: int = 0) -> None:
         super().__init__(config, obs_space, action_space, n_envs, seed, total_steps)
+        self.init_dynamics(obs_space, action_space, seed)
         c = config
-        self.obs_dim, self.action_dim = obs_space.shape[0], action_space.shape[0]
-        self.model = ProbabilisticEnsemble(self.obs_dim, self.action_dim, c.ensemble_size,
-                                           c.model_hidden_sizes, c.model_activation)
-        self.model_optimizer = torch.optim.Adam(self.model.parameters(), lr=c.model_lr,
-                                                weight_decay=c.model_weight_decay)
-        self.model_generator = torch.Generator().manual_seed(seed + 2)
         capacity = c.rollout_starts * c.rollout_length * c.imagined_retain
         self.imagined_obs = torch.zeros(capacity, self.obs_dim)
         self.imagined_actions = torch.zeros(capacity, self.action_dim)
         self.imagined_rewards = torch.zeros(capacity)
         self.imagined_next_obs = torch.zeros(capacity, self.obs_dim)
         self.imagined_pos, self.imagined_size = 0, 0
-        self.fits, self.steps_at_fit, self.refresh_due = 0, 0, False
-        self.known_reward = None
-        self.model_metrics: dict[str, float] = {}
         self.n_real = max(1, round(c.batch_size / (1.0 + c.imagined_ratio)))
 
-    def bind_env(self, env) -> None:
-        super().bind_env(env)
-        if self.config.reward == "env":
-            self.known_reward = known_reward_for(env)
-
-    # ---- experience: refresh the model and the imagined data on schedule ----------------
-    def observe(self, tr: Transition) -> None:
-        super().observe(tr)
-        c = self.config
-        if self.steps >= c.learning_starts and (
-                self.fits == 0 or self.steps - self.steps_at_fit >= c.model_refresh_every):
-            self.refresh_due = True
-
-    def update(self) -> dict[str, float] | None:
-        if self.refresh_due and self.ready():
-            self.refresh_due = False
-            self.refresh()
-        return super().update()
-
-    def refresh(self) -> None:
-        c = self.config
-        data = replay_arrays(self.buffer)
-        self.model_metrics = fit_ensemble(self.model, self.model_optimizer, data, c, self.rng)
-        self.fits += 1
-        self.steps_at_fit = self.steps
+    # ---- experience: after each refit of the model, refresh the imagined data ------------
+    def after_fit(self) -> None:
         self.imagine()
 
     @torch.no_grad()
     def imagine(self) -> None:
         """K-step rollouts of the current policy in the model, all starts at once (no_grad: the
         critic and actor later treat these states as constants, seed's stop-gradient)."""
-        c = self.config
-        s = self.buffer.sample(c.rollout_starts).obs
-        rows = torch.arange(c.rollout_starts)
-        for _ in range(c.rollout_length):
+        s = self.buffer.sample(self.config.rollout_starts).obs
+        for _ in range(self.config.rollout_length):
             a = self.actor(s).sample()
-            mean, std = self.model.predict(s, a)  # [E, R, d + 1]
-            member = torch.randint(self.model.members, (c.rollout_starts,), generator=self.model_generator)
-            mean, std = mean[member, rows], std[member, rows]
-            y = mean + std * torch.randn(mean.shape, generator=self.model_generator)
-            s_next = s + y[:, : self.obs_dim]
-            if self.known_reward is not None:
-                r = self.known_reward(s, unit_to_env(self.box, a))
-            else:
-                r = y[:, self.obs_dim]
+            s_next, r = self.model_step(s, a, sample=True)
             self.store_imagined(s, a, r, s_next)
             s = s_next
 
@@ -159,38 +112,37 @@ class MBPO(SAC):
             actions=torch.cat([batch.actions[:n_real], self.imagined_actions[idx]]),
             rewards=torch.cat([batch.rewards[:n_real], self.imagined_rewards[idx]]),
             next_obs=torch.cat([batch.next_obs[:n_real], self.imagined_next_obs[idx]]),
-            discounts=torch.cat([batch.discounts[:n_real], torch.full((n_img,), self.config.gamma)]),
+            discounts=torch.cat([batch.discounts[:n_real], self.imagined_discounts(idx)]),
             weights=torch.ones(n_real + n_img),
             slots=batch.slots[:n_real],
             extras={},
         )
         return super().learn(mixed, record)
 
+    def imagined_discounts(self, idx: torch.Tensor) -> torch.Tensor:
+        """gamma for every imagined row (they never terminate); MOReL's HALT rows end theirs
+        (offline/morel.py)."""
+        return torch.full((len(idx),), self.config.gamma)
+
     def flush_metrics(self) -> dict[str, float]:
         metrics = super().flush_metrics()
         c = self.config
         used = self.imagined_size > 0
-        metrics.update(self.model_metrics)
         metrics.update({
             "mbpo/rollout_K": float(c.rollout_length),
             "mbpo/imagined_real_ratio": (c.batch_size - self.n_real) / self.n_real if used else 0.0,
             "mbpo/imagined_size": float(self.imagined_size),
-            "model/refresh_interval": float(c.model_refresh_every),
         })
         return metrics
 
     # ---- persistence ------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         state = super().state_dict()
-        state["mbpo"] = {"imagined_pos": self.imagined_pos, "imagined_size": self.imagined_size,
-                         "fits": self.fits, "steps_at_fit": self.steps_at_fit,
-                         "model_generator": self.model_generator.get_state()}
+        state["mbpo"] = {"imagined_pos": self.imagined_pos, "imagined_size": self.imagined_size}
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)
         m = state["mbpo"]
         self.imagined_pos, self.imagined_size = int(m["imagined_pos"]), int(m["imagined_size"])
-        self.fits, self.steps_at_fit = int(m["fits"]), int(m["steps_at_fit"])
-        self.model_generator.set_state(m["model_generator"])
 
