@@ -79,7 +79,7 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     p.add_argument("--ray-address", help="Ray cluster for --ray-workers (default: a local Ray)")
     p.add_argument("--dataset", metavar="ID",
                    help="learn offline from Minari dataset ID (trainer field `dataset`; bc, td3bc, iql, "
-                        "cql; --env defaults to the dataset's; --steps counts gradient steps)")
+                        "cql, mopo, morel; --env defaults to the dataset's; --steps counts gradient steps)")
     p.add_argument("--init-from", metavar="RUN_DIR[:PART]",
                    help="warm start from RUN_DIR's weights, PART policy, critic, encoder or all (default); "
                         "spaces must match; an offline learner then fine-tunes online, replay seeded "

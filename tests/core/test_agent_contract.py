@@ -62,6 +62,8 @@ CASES = {
     "td3bc": (PENDULUM, OFFLINE),
     "iql": (PENDULUM, OFFLINE),
     "cql": (PENDULUM, {**OFFLINE, "n_actions": 2}),
+    "mopo": (PENDULUM, {**MODEL, **OFFLINE, "model_refresh_every": 16, "rollout_starts": 16, "rollout_length": 2}),
+    "morel": (PENDULUM, {**MODEL, **OFFLINE, "model_refresh_every": 16, "rollout_starts": 16, "rollout_length": 2}),
 }
 NO_UPDATE = {"random"}  # learns nothing, so reports nothing
 # its model fit (model_based/ensemble.fit_ensemble) steps without a finiteness check

@@ -31,6 +31,8 @@ ALGORITHMS: dict[str, str] = {
     "td3bc": "rlplaybook.offline.td3bc:TD3BC",
     "iql": "rlplaybook.offline.iql:IQL",
     "cql": "rlplaybook.offline.cql:CQL",
+    "mopo": "rlplaybook.offline.mopo:MOPO",
+    "morel": "rlplaybook.offline.morel:MOReL",
 }
 
 

@@ -90,7 +90,7 @@ class TrainerConfig:
     nan_rollbacks: int = param(1, "rollbacks allowed before a non-finite run stops with an error",
                                min=0)
     dataset: str = param("", "Minari dataset id to learn from offline (--dataset; offline algorithms: "
-                         "bc, td3bc, iql, cql); total_steps then counts gradient steps")
+                         "bc, td3bc, iql, cql, mopo, morel); total_steps then counts gradient steps")
     init_from: str = param("", "warm start from a run's weights: RUN_DIR[:policy|critic|encoder|all] "
                            "(--init-from; experiment/transfer.py)")
     ray_workers: int = param(0, "Ray env-runner actors that collect the experience, n_envs/ray_workers "
@@ -209,7 +209,7 @@ class Trainer:
                         else:
                             self._log_update(metrics)
                             progress.update(self.steps)
-                    nan_streak = getattr(agent, "nan_streak", 0)
+                    nan_streak = agent.nan_streak  # the agent contract guarantees it (core/agent.py)
                     if bad_env_steps >= cfg.nan_patience or nan_streak >= cfg.nan_patience:
                         self._roll_back(bad_env_steps)
                         bad_env_steps = 0

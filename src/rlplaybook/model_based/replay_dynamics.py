@@ -93,7 +93,8 @@ class ReplayDynamics:
 
     def state_dict(self) -> dict[str, Any]:
         state = super().state_dict()
-        state["dynamics"] = {"fits": self.fits, "steps_at_fit": self.steps_at_fit, "refresh_due": self.refresh_due,
+        state["dynamics"] = {"fits": self.fits, "steps_at_fit": self.steps_at_fit,
+                             "refresh_due": self.refresh_due,
                              "model_generator": self.model_generator.get_state()}
         return state
 
