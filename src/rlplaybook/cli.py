@@ -158,7 +158,7 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     _add_platform_parsers(sub)
-    p = sub.add_parser("curves", help="success vs difficulty, train vs held-out return, shaped share")
+    p = sub.add_parser("curves", help="success vs difficulty, held-out return, shaped share; option usage")
     p.add_argument("run_dir")
     p.add_argument("--out", help="PNG file (default RUN_DIR/curves.png)")
     return parser

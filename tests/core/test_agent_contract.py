@@ -58,6 +58,7 @@ CASES = {
     "smdp-q-learning": ("rlplaybook/FourRooms-v0", {}),
     "intra-option-q-learning": ("rlplaybook/FourRooms-v0", {}),
     "option-critic": ("rlplaybook/FourRooms-v0", {}),
+    "deep-option-critic": (CARTPOLE, {**NET, "n_steps": 4, "n_options": 2}),
     "bc": (PENDULUM, OFFLINE),
     "td3bc": (PENDULUM, OFFLINE),
     "iql": (PENDULUM, OFFLINE),

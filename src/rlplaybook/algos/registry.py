@@ -27,6 +27,7 @@ ALGORITHMS: dict[str, str] = {
     "smdp-q-learning": "rlplaybook.hierarchy.learners:SMDPQLearning",
     "intra-option-q-learning": "rlplaybook.hierarchy.learners:IntraOptionQLearning",
     "option-critic": "rlplaybook.hierarchy.option_critic:OptionCritic",
+    "deep-option-critic": "rlplaybook.hierarchy.deep_option_critic:DeepOptionCritic",
     "bc": "rlplaybook.offline.bc:BC",
     "td3bc": "rlplaybook.offline.td3bc:TD3BC",
     "iql": "rlplaybook.offline.iql:IQL",

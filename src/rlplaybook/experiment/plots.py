@@ -89,7 +89,8 @@ def plot_playbook_curves(run_dir: str, out: str, bins: int = 10) -> str:
     (i) success rate against difficulty (curriculum windows, binned mean over scatter),
     (ii) greedy return under the training vs held-out randomizations against steps,
     (iii) the share of the reward that is shaping (and alpha) against steps.
-    A panel without its metrics says so; a run with none of them is a ConfigError."""
+    A panel without its metrics says so; a run with none of them but options/* metrics (an
+    option learner) gets `plot_option_usage` instead; a run with neither is a ConfigError."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -104,8 +105,11 @@ def plot_playbook_curves(run_dir: str, out: str, bins: int = 10) -> str:
         "shaping": any("shaping/shaped_share" in r for r in rows),
     }
     if not any(panels.values()):
-        raise ConfigError(f"{run_dir!r} has no curriculum/, eval_heldout/ or shaping/ metrics: run with "
-                          "curriculum=..., randomize_heldout=... or shaping=... to draw these curves")
+        if any(k.startswith("options/usage/") for r in rows for k in r):
+            return plot_option_usage(run_dir, out)
+        raise ConfigError(f"{run_dir!r} has no curriculum/, eval_heldout/ or shaping/ metrics (nor "
+                          "options/): run with curriculum=..., randomize_heldout=... or shaping=..., or "
+                          "an option learner (option-critic, deep-option-critic), to draw these curves")
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     ax = axes[0]
     if panels["curriculum"]:
@@ -148,6 +152,57 @@ def plot_playbook_curves(run_dir: str, out: str, bins: int = 10) -> str:
     ax.set_xlabel("env steps")
     ax.set_ylabel("share of the reward")
     ax.set_title("(iii) shaped vs true reward" + ("" if panels["shaping"] else ": no shaping metrics"))
+    for a in axes:
+        a.grid(alpha=0.3)
+    fig.suptitle(os.path.basename(os.path.normpath(run_dir)))
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_option_usage(run_dir: str, out: str, points: int = 200) -> str:
+    """An option learner's run (options/* metrics): (i) each option's share of the steps
+    against env steps, stacked, so a collapse onto one option or a hand-over between options
+    shows; (ii) mean option duration and termination rate against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in read_metrics(run_dir) if "time/steps" in r]
+    keys = sorted({k for r in rows for k in r if k.startswith("options/usage/")},
+                  key=lambda k: int(k.rsplit("/", 1)[1]))
+    rows = [r for r in rows if keys[0] in r] if keys else []
+    if not rows:
+        raise ConfigError(f"{run_dir!r} has no options/usage/* metrics: run an option learner "
+                          "(option-critic, deep-option-critic) to draw option usage")
+    xs = np.array([r["time/steps"] for r in rows], dtype=np.float64)
+    usage = np.array([[r.get(k, 0.0) for k in keys] for r in rows], dtype=np.float64)
+    # per-episode rows are noisy: a running mean over about len/points rows keeps the shape
+    window = max(1, len(rows) // points)
+    if window > 1:
+        kernel = np.ones(window) / window
+        usage = np.stack([np.convolve(usage[:, j], kernel, mode="valid") for j in range(len(keys))], axis=1)
+        xs = xs[window - 1:]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    ax = axes[0]
+    ax.stackplot(xs, usage.T, labels=[f"option {k.rsplit('/', 1)[1]}" for k in keys], alpha=0.85)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("share of steps")
+    ax.set_ylim(0, 1.02)
+    ax.set_title("(i) option usage")
+    ax.legend(loc="upper left", fontsize=7, ncol=2)
+    ax = axes[1]
+    for key, color in (("options/duration_mean", "tab:blue"), ("options/termination_rate", "tab:red")):
+        kx, ky = curve(rows, key, "steps")
+        if kx.size:
+            target = ax if key.endswith("duration_mean") else ax.twinx()
+            target.plot(kx, ky, color=color, linewidth=1.0, label=key)
+            target.set_ylabel(key, color=color)
+    ax.set_xlabel("env steps")
+    ax.set_title("(ii) option duration and termination rate")
     for a in axes:
         a.grid(alpha=0.3)
     fig.suptitle(os.path.basename(os.path.normpath(run_dir)))

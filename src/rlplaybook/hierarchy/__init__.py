@@ -2,7 +2,9 @@
 
 numpy + scipy only, on the tabular stack: `Option` and the named option sets, exact
 multi-time option models with SMDP value iteration (smdp.py), the SMDP and intra-option
-Q-learners (learners.py) and tabular option-critic (option_critic.py). docs/hierarchical.md.
+Q-learners (learners.py) and tabular option-critic (option_critic.py). The deep
+option-critic (deep_option_critic.py) is the one torch module here; nothing here imports it.
+docs/hierarchical.md.
 """
 
 from rlplaybook.hierarchy.options import OPTION_SETS, Option, option_set, primitive_options

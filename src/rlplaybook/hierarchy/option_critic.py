@@ -98,7 +98,8 @@ class OptionCritic(AgentBase):
                            "action space starting at 0 (intra-option policies are softmaxes over actions)")
         if not isinstance(obs_space, Discrete) or int(obs_space.start) != 0:
             raise EnvError(f"option-critic cannot use observation space {obs_space}: this tabular "
-                           "option-critic needs Discrete(n) observations starting at 0 (a table per state)")
+                           "option-critic needs Discrete(n) observations starting at 0 (a table per state); "
+                           "deep-option-critic takes any observation space")
 
     # -- the parts -------------------------------------------------------------------------
 
