@@ -12,6 +12,8 @@ Per gradient step, on a dataset batch (actions in the unit box):
 2. Actor and temperature: SAC's (minimise E[alpha log pi(a|s) - min_j Q_j(s, a)]; alpha to
    the target entropy -|A|), actor Adam rate 1e-4 (the paper's).
 3. Polyak-average the target critics with rate tau.
+With behaviour_kl > 0, step 2's actor loss adds lambda (KL(pi || pi_beta) - epsilon)
+(offline/behaviour.py).
 `cql/conservative_gap` is the penalty before its weight: how far Q on other actions sits
 above Q on the data's (positive: not yet conservative; it falls as the critic learns).
 """
@@ -20,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 
@@ -29,6 +31,7 @@ from rlplaybook.algos.sac import Temperature
 from rlplaybook.core.config import param
 from rlplaybook.nets.q_networks import SquashedGaussianActor, TwinQ
 from rlplaybook.offline.base import OfflineAgent, OfflineConfig, offline_stats
+from rlplaybook.offline.behaviour import BehaviourKL, behaviour_penalty, behaviour_step
 
 
 @dataclass
@@ -41,6 +44,12 @@ class CQLConfig(OfflineConfig):
     tau: float = param(0.005, "Polyak rate of the target critics", min=0.0, max=1.0, min_exclusive=True)
     alpha_init: float = param(1.0, "initial SAC temperature alpha", min=0.0, min_exclusive=True)
     learn_alpha: bool = param(True, "learn alpha towards the target entropy -|A|")
+    behaviour_kl_refusal: ClassVar[str | None] = None
+
+
+def pre_squash(actor, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    normal = actor(obs).normal
+    return normal.mean, normal.log_std
 
 
 def repeat(obs: torch.Tensor, n: int) -> torch.Tensor:
@@ -77,6 +86,14 @@ class CQL(OfflineAgent):
         self.critic_optimizer = make_adam(self.critic, lr=config.lr)
         self.alpha_optimizer = make_adam(self.temperature, lr=config.actor_lr)
         self.critic_target_params = FlatParameters(self.critic_target)
+        if config.behaviour_kl > 0:  # built last: the learner's own initialisation is unchanged
+            self.behaviour = BehaviourKL(
+                config,
+                SquashedGaussianActor(obs_space, dim, hidden, act),
+                pre_squash,
+                lambda actor, obs, actions: actor(obs).log_prob(actions),
+            )
+            self.checkpointed = (*self.checkpointed, "behaviour")
 
     def unit_action(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
         dist = self.actor(obs)
@@ -118,12 +135,14 @@ class CQL(OfflineAgent):
         critic_loss = td_losses.sum() + c.cql_alpha * gap.mean(1).sum()
         self.step_optimizer(self.critic_optimizer, critic_loss)
 
+        behaviour_stats = behaviour_step(self, batch.obs, batch.actions)
         dist = self.actor(batch.obs)
         action, log_prob = dist.rsample_with_log_prob()
         self.critic.requires_grad_(False)
         q_pi = self.critic(batch.obs, action).min(0).values
         self.critic.requires_grad_(True)
-        actor_loss = (alpha * log_prob - q_pi).mean()
+        kl_term, kl_stats = behaviour_penalty(self, dist.normal.mean, dist.normal.log_std, batch.obs)
+        actor_loss = (alpha * log_prob - q_pi).mean() + kl_term
         self.step_optimizer(self.actor_optimizer, actor_loss)
         if c.learn_alpha:
             alpha_loss = -(
@@ -135,6 +154,8 @@ class CQL(OfflineAgent):
             return {}
         return {
             **offline_stats(q.min(0).values, q_pi, dist.mode(), batch.actions),
+            **behaviour_stats,
+            **kl_stats,
             "cql/conservative_gap": gap.detach().mean(),
             "cql/td_loss": td_losses.sum().detach(),
             "cql/critic_loss": critic_loss.detach(),

@@ -9,6 +9,7 @@ Per gradient step, on a dataset batch (actions in the unit box):
        maximise E[min(exp(beta (Q_target(s, a) - V(s))), 100) log pi(a|s)]
    pi(a|s) = N(tanh(MLP(s)), diag sigma^2) with a state-independent sigma; greedy = the mean.
 4. Polyak-average the target critics with rate tau.
+With behaviour_kl > 0, step 3 adds lambda (KL(pi || pi_beta) - epsilon) (offline/behaviour.py).
 Defaults: the paper's locomotion settings (tau 0.7, beta 3.0, Adam 3e-4, 2x256, batch 256).
 """
 
@@ -16,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import nn
@@ -26,6 +27,7 @@ from rlplaybook.core.config import param
 from rlplaybook.nets.mlp import MLP
 from rlplaybook.nets.q_networks import LOG_STD_MAX, LOG_STD_MIN, ObsFlattener, TwinQ
 from rlplaybook.offline.base import OfflineAgent, OfflineConfig, offline_stats
+from rlplaybook.offline.behaviour import BehaviourKL, behaviour_penalty, behaviour_step
 
 
 @dataclass
@@ -36,6 +38,7 @@ class IQLConfig(OfflineConfig):
     beta: float = param(3.0, "inverse temperature of the advantage weights", min=0.0)
     max_weight: float = param(100.0, "clip of the advantage weights exp(beta A)", min=0.0, min_exclusive=True)
     tau: float = param(0.005, "Polyak rate of the target critics", min=0.0, max=1.0, min_exclusive=True)
+    behaviour_kl_refusal: ClassVar[str | None] = None
 
 
 class GaussianActor(nn.Module):
@@ -100,6 +103,14 @@ class IQL(OfflineAgent):
         self.critic_optimizer = make_adam(self.critic, lr=config.lr)
         self.value_optimizer = make_adam(self.value, lr=config.lr)
         self.critic_target_params = FlatParameters(self.critic_target)
+        if config.behaviour_kl > 0:  # built last: the learner's own initialisation is unchanged
+            self.behaviour = BehaviourKL(
+                config,
+                GaussianActor(obs_space, dim, hidden, act),
+                lambda actor, obs: actor(obs),
+                lambda actor, obs, actions: GaussianActor.log_prob(*actor(obs), actions),
+            )
+            self.checkpointed = (*self.checkpointed, "behaviour")
 
     def unit_action(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
         mean, log_std = self.actor(obs)
@@ -127,8 +138,10 @@ class IQL(OfflineAgent):
 
         raw_weights = torch.exp(c.beta * advantage.detach())
         weights = raw_weights.clamp(max=c.max_weight)
+        behaviour_stats = behaviour_step(self, batch.obs, batch.actions)
         mean, log_std = self.actor(batch.obs)
-        actor_loss = -(weights * GaussianActor.log_prob(mean, log_std, batch.actions)).mean()
+        kl_term, kl_stats = behaviour_penalty(self, mean, log_std.expand_as(mean), batch.obs)
+        actor_loss = -(weights * GaussianActor.log_prob(mean, log_std, batch.actions)).mean() + kl_term
         self.step_optimizer(self.actor_optimizer, actor_loss)
         polyak_update(self.critic_optimizer.flat, self.critic_target_params, c.tau)
         if not record:
@@ -137,6 +150,8 @@ class IQL(OfflineAgent):
             q_pi = self.critic(batch.obs, mean.detach()).min(0).values
             return {
                 **offline_stats(q.min(0).values, q_pi, mean, batch.actions),
+                **behaviour_stats,
+                **kl_stats,
                 "iql/value_loss": value_loss.detach(),
                 "iql/critic_loss": critic_losses.sum().detach(),
                 "iql/actor_loss": actor_loss.detach(),
