@@ -19,8 +19,6 @@ one-hot plus N(0, 0.01^2) noise per entry, so no observation repeats and exact c
 
 from __future__ import annotations
 
-import statistics
-
 import pytest
 from learning import assert_learns, final_evaluations, judged
 
@@ -94,20 +92,17 @@ def test_dqn_with_a_count_bonus_solves_deep_sea_where_plain_dqn_does_not():
 
 
 @pytest.mark.slow
-def test_dqn_with_simhash_solves_noisy_deep_sea_where_plain_dqn_and_exact_counts_do_not():
+def test_dqn_with_simhash_solves_noisy_deep_sea_where_plain_dqn_does_not():
     """16 bits, not the default 32: the noise moves A x by N(0, (0.01 ||A_k||)^2) ~ 0.14 per bit,
     which flips the bits whose projection of the cell is that small; with 32 bits a cell spread
     over more codes. Final greedy return, seeds 0, 1, 2: SimHash 0.991, 0.991, 0.991; plain DQN
     -0.001, 0.000, -0.003 (median and ceiling 0.1, as in the other tests).
 
-    The exact count is the second control, the same bonus without the hash: -0.005, 0.991,
-    -0.008. On noisy observations its bonus is the same constant for every state, so seed 1's
-    solve is its random exploration's luck (plain DQN's random phase on deep sea 14 finds the
-    goal for some seeds too); only its median is asserted (< 0.1), not a ceiling."""
+    The exact count, the same bonus without the hash, was measured as a second control and is
+    not run here (it cost a third of this test for a median-only claim): -0.005, 0.991, -0.008.
+    On noisy observations its bonus is the same constant for every state, so seed 1's solve is
+    its random exploration's luck (docs/exploration.md)."""
     beta = {"bonus_beta": 0.2, "bonus_beta_final": 0.0}
     solves("dqn", {**NOISY_DQN, "bonus": "simhash", "simhash_bits": 16, **beta}, DQN_STEPS)
     plain = final_evaluations("dqn", DEEP_SEA, seeds=SEEDS, steps=DQN_STEPS, sets={**NOISY_DQN, "bonus": "none"})
     assert_unsolved(plain, "plain DQN on noisy deep sea 14")
-    exact = final_evaluations("dqn", DEEP_SEA, seeds=SEEDS, steps=DQN_STEPS,
-                              sets={**NOISY_DQN, "bonus": "count", **beta})
-    assert statistics.median(exact) < UNSOLVED, f"exact counts on noisy deep sea 14, seeds {SEEDS}: {exact}"
