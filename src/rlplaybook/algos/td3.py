@@ -41,6 +41,23 @@ class TD3Config(OffPolicyConfig):
     target_noise_clip: float = param(0.5, "clip of the target smoothing noise c", min=0.0)
 
 
+def build_td3_networks(agent: Any, obs_space, action_dim: int, config) -> None:
+    """TD3's networks on `agent` (TD3 and TD3+BC share them): a deterministic actor and twin
+    critics, their frozen target copies, and one flat Adam each for actor and critic."""
+    hidden, act = config.hidden_sizes, config.activation
+    agent.actor = DeterministicActor(obs_space, action_dim, hidden, act)
+    agent.actor_target = DeterministicActor(obs_space, action_dim, hidden, act)
+    agent.critic = TwinQ(obs_space, action_dim, hidden, act)
+    agent.critic_target = TwinQ(obs_space, action_dim, hidden, act)
+    for online, target in ((agent.actor, agent.actor_target), (agent.critic, agent.critic_target)):
+        target.load_state_dict(online.state_dict())
+        target.requires_grad_(False)
+    agent.actor_optimizer = make_adam(agent.actor, lr=config.lr)
+    agent.critic_optimizer = make_adam(agent.critic, lr=config.lr)
+    agent.actor_target_params = FlatParameters(agent.actor_target)
+    agent.critic_target_params = FlatParameters(agent.critic_target)
+
+
 class TD3(OffPolicyAgent):
     name = "td3"
     Config = TD3Config
@@ -60,19 +77,7 @@ class TD3(OffPolicyAgent):
                  total_steps: int = 0) -> None:
         super().__init__(config, obs_space, action_space, n_envs, seed, total_steps)
         self.box = UnitBox(action_space)
-        dim = action_space.shape[0]
-        hidden, act = config.hidden_sizes, config.activation
-        self.actor = DeterministicActor(obs_space, dim, hidden, act)
-        self.actor_target = DeterministicActor(obs_space, dim, hidden, act)
-        self.critic = TwinQ(obs_space, dim, hidden, act)
-        self.critic_target = TwinQ(obs_space, dim, hidden, act)
-        for online, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
-            target.load_state_dict(online.state_dict())
-            target.requires_grad_(False)
-        self.actor_optimizer = make_adam(self.actor, lr=config.lr)
-        self.critic_optimizer = make_adam(self.critic, lr=config.lr)
-        self.actor_target_params = FlatParameters(self.actor_target)
-        self.critic_target_params = FlatParameters(self.critic_target)
+        build_td3_networks(self, obs_space, action_space.shape[0], config)
         self._actor_loss: torch.Tensor | None = None  # from the latest delayed actor update
 
     # ---- acting ---------------------------------------------------------------------

@@ -32,6 +32,7 @@ from rlplaybook.core.agent import AgentBase, Transition
 from rlplaybook.core.config import param, validate
 from rlplaybook.core.errors import CheckpointError, ConfigError, EnvError, unknown
 from rlplaybook.hierarchy.options import OPTION_SETS, Option, option_set, stack
+from rlplaybook.tabular.learners import flat_step, int_batch
 
 
 @dataclass
@@ -47,10 +48,6 @@ class OptionQConfig:
     option_set: str = param("hallways+primitives",
                             "which options: " + ", ".join(OPTION_SETS) + " (hallways: the env's "
                             "hallway_options(), rlplaybook/FourRooms-v0)")
-
-
-def _int_batch(x: Any) -> np.ndarray:
-    return np.asarray(x).astype(np.int64, copy=False).reshape(-1)
 
 
 def _key(name: str) -> str:
@@ -133,7 +130,7 @@ class OptionLearner(AgentBase):
         return chosen
 
     def act(self, obs: Any, deterministic: bool = False) -> np.ndarray:
-        states = _int_batch(obs)
+        states = int_batch(obs)
         if deterministic or states.size != self.n_envs:  # evaluation / ad-hoc query: interruption
             return self.greedy_action[self._best(states, random_ties=False), states]
         fresh = self.current < 0
@@ -161,11 +158,7 @@ class OptionLearner(AgentBase):
         raise NotImplementedError
 
     def observe(self, transition: Transition) -> None:
-        states, actions = _int_batch(transition.obs), _int_batch(transition.action)
-        next_states = _int_batch(transition.next_obs)
-        reward = np.asarray(transition.reward, dtype=np.float64).reshape(-1)
-        terminated = np.asarray(transition.terminated, dtype=bool).reshape(-1)
-        done = terminated | np.asarray(transition.truncated, dtype=bool).reshape(-1)
+        states, actions, next_states, reward, terminated, done = flat_step(transition)
         self.steps += states.size
         running = self.current >= 0
         if not running.all():  # observe without act (a test's hand-made transition)

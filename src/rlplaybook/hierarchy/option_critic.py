@@ -27,6 +27,7 @@ import numpy as np
 from rlplaybook.core.agent import AgentBase, Transition
 from rlplaybook.core.config import param, validate
 from rlplaybook.core.errors import CheckpointError, EnvError
+from rlplaybook.tabular.learners import flat_step, int_batch
 
 
 @dataclass
@@ -47,10 +48,6 @@ class OptionCriticConfig:
                                min=1e-6, max=1e6)
     xi: float = param(0.0, "termination regulariser added to the advantage in the termination "
                            "gradient (Bacon et al. use 0.01 on Atari)", min=-1.0, max=1.0)
-
-
-def _int_batch(x: Any) -> np.ndarray:
-    return np.asarray(x).astype(np.int64, copy=False).reshape(-1)
 
 
 def softmax(logits: np.ndarray, temperature: float) -> np.ndarray:
@@ -123,7 +120,7 @@ class OptionCritic(AgentBase):
         return (self.rng.random((probs.shape[0], 1)) > cumulative).sum(axis=1).clip(max=self.n_actions - 1)
 
     def act(self, obs: Any, deterministic: bool = False) -> np.ndarray:
-        states = _int_batch(obs)
+        states = int_batch(obs)
         if deterministic or states.size != self.n_envs:
             # greedy and memoryless: the best option's most likely action in each state
             best = np.argmax(self.Q_Omega[states], axis=1)
@@ -138,11 +135,7 @@ class OptionCritic(AgentBase):
 
     def observe(self, transition: Transition) -> None:
         cfg = self.config
-        s, a = _int_batch(transition.obs), _int_batch(transition.action)
-        s2 = _int_batch(transition.next_obs)
-        r = np.asarray(transition.reward, dtype=np.float64).reshape(-1)
-        terminated = np.asarray(transition.terminated, dtype=bool).reshape(-1)
-        done = terminated | np.asarray(transition.truncated, dtype=bool).reshape(-1)
+        s, a, s2, r, terminated, done = flat_step(transition)
         if (self.current < 0).any():  # observe without act (a hand-made transition)
             idle = self.current < 0
             self.current[idle] = self._choose(s[idle])

@@ -17,9 +17,9 @@ from typing import Any, ClassVar
 
 import torch
 
-from rlplaybook.algos.off_policy import FlatParameters, make_adam, polyak_update
+from rlplaybook.algos.off_policy import polyak_update
+from rlplaybook.algos.td3 import build_td3_networks
 from rlplaybook.core.config import param
-from rlplaybook.nets.q_networks import DeterministicActor, TwinQ
 from rlplaybook.offline.base import OfflineAgent, OfflineConfig, offline_stats
 
 
@@ -47,18 +47,7 @@ class TD3BC(OfflineAgent):
         self, config: TD3BCConfig, obs_space, action_space, n_envs: int, seed: int, total_steps: int = 0
     ) -> None:
         super().__init__(config, obs_space, action_space, n_envs, seed, total_steps)
-        dim, hidden, act = self.action_dim, config.hidden_sizes, config.activation
-        self.actor = DeterministicActor(obs_space, dim, hidden, act)
-        self.actor_target = DeterministicActor(obs_space, dim, hidden, act)
-        self.critic = TwinQ(obs_space, dim, hidden, act)
-        self.critic_target = TwinQ(obs_space, dim, hidden, act)
-        for online, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
-            target.load_state_dict(online.state_dict())
-            target.requires_grad_(False)
-        self.actor_optimizer = make_adam(self.actor, lr=config.lr)
-        self.critic_optimizer = make_adam(self.critic, lr=config.lr)
-        self.actor_target_params = FlatParameters(self.actor_target)
-        self.critic_target_params = FlatParameters(self.critic_target)
+        build_td3_networks(self, obs_space, self.action_dim, config)
         self._actor_stats: dict[str, torch.Tensor] = {}
 
     def unit_action(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:

@@ -110,8 +110,17 @@ class TD0Config(TabularConfig):
     policy: Literal["random"] = param("random", "policy to evaluate: 'random' = uniform over actions")
 
 
-def _int_batch(x: Any) -> np.ndarray:
+def int_batch(x: Any) -> np.ndarray:
     return np.asarray(x).astype(np.int64, copy=False).reshape(-1)
+
+
+def flat_step(transition: Transition) -> tuple[np.ndarray, ...]:
+    """A vector step as flat arrays for table lookups: (states, actions, next_states, reward,
+    terminated, done), states and actions as ints, done = terminated | truncated."""
+    terminated = np.asarray(transition.terminated, dtype=bool).reshape(-1)
+    return (int_batch(transition.obs), int_batch(transition.action), int_batch(transition.next_obs),
+            np.asarray(transition.reward, dtype=np.float64).reshape(-1), terminated,
+            terminated | np.asarray(transition.truncated, dtype=bool).reshape(-1))
 
 
 class TabularLearner(AgentBase):
@@ -195,7 +204,7 @@ class TabularLearner(AgentBase):
         return explore.ucb_probs(q, counts, counts.sum(axis=1), self.config.ucb_c)
 
     def act(self, obs: Any, deterministic: bool = False) -> np.ndarray:
-        states = _int_batch(obs)
+        states = int_batch(obs)
         if deterministic:
             return np.argmax(self.Q[states], axis=1)
         return self.behaviour_actions(states)
@@ -213,11 +222,7 @@ class TabularLearner(AgentBase):
         return error
 
     def observe(self, transition: Transition) -> None:
-        states, actions = _int_batch(transition.obs), _int_batch(transition.action)
-        next_states = _int_batch(transition.next_obs)
-        reward = np.asarray(transition.reward, dtype=np.float64).reshape(-1)
-        terminated = np.asarray(transition.terminated, dtype=bool).reshape(-1)
-        done = terminated | np.asarray(transition.truncated, dtype=bool).reshape(-1)
+        states, actions, next_states, reward, terminated, done = flat_step(transition)
         self.steps += states.size
         np.add.at(self.action_counts, (states, actions), 1)
         np.add.at(self.state_visits, next_states, 1)
@@ -310,7 +315,7 @@ class Sarsa(TabularLearner):
         return self.Q[next_states, next_actions]
 
     def act(self, obs: Any, deterministic: bool = False) -> np.ndarray:
-        states = _int_batch(obs)
+        states = int_batch(obs)
         if deterministic:
             return np.argmax(self.Q[states], axis=1)
         if states.size != self.n_envs:  # an ad-hoc query, not the Trainer's batch
@@ -348,7 +353,7 @@ class TD0(TabularLearner):
 
     def act(self, obs: Any, deterministic: bool = False) -> np.ndarray:
         # the evaluated policy is the only policy: deterministic changes nothing
-        return self.rng.integers(0, self.n_actions, size=_int_batch(obs).size)
+        return self.rng.integers(0, self.n_actions, size=int_batch(obs).size)
 
     def next_value(self, next_states, done):
         return self._V[next_states]
