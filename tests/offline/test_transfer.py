@@ -110,3 +110,29 @@ def test_a_bad_init_from_is_one_line_and_writes_nothing(case, source, tmp_path, 
     lines = err.strip().splitlines()
     assert len(lines) == 1 and re.search(pattern, lines[0]), err
     assert not run_dir.exists()
+
+
+@pytest.mark.slow
+def test_ppo_warm_started_from_a_nominal_pole_masters_a_longer_one_sooner(tmp_path):
+    """Issue 14's transfer claim. PPO (CartPole preset settings) trained 40k steps on
+    rlplaybook/CartPoleParam-v0 at the nominal half-length 0.5 (finals 500 / 500 / 479), then
+    20k steps on half-length 1.0, either `--init-from SOURCE:all` or from scratch, seeds 0-2
+    fixed before looking, final greedy evaluation. Measured: warm-started 490 / 249 / 500,
+    scratch 122 / 142 / 111 (scratch needs far more than 20k steps on the longer pole)."""
+    from learning import QUIET as QUIET_SETS
+    from learning import judged
+
+    env, long_pole = "rlplaybook/CartPoleParam-v0", {"env_kwargs": {"length": 1.0}}
+    finals: dict[str, list[float]] = {"init": [], "scratch": []}
+    for seed in (0, 1, 2):
+        spec = run.resolve("ppo", env, sets={**QUIET_SETS, "seed": seed, "eval_every": 0},
+                           flags={"total_steps": 40_000})
+        _, source_dir = run.train(spec, str(tmp_path / f"source{seed}"), console=False)
+        for name, extra in (("init", {"init_from": f"{source_dir}:all"}), ("scratch", {})):
+            spec = run.resolve("ppo", env, sets={**QUIET_SETS, **long_pole, **extra, "seed": seed, "eval_every": 0},
+                               flags={"total_steps": 20_000})
+            summary, _ = run.train(spec, str(tmp_path / f"{name}{seed}"), console=False)
+            finals[name].append(float(summary["eval/return_mean"]))
+    print("final greedy returns on the longer pole:", finals)
+    assert judged(finals["init"], median=350, floor=200) is None, finals
+    assert judged(finals["scratch"], median=200, floor=300, higher_is_better=False) is None, finals
