@@ -206,18 +206,22 @@ def test_env_without_parameters_only_takes_sensor_and_delay_ranges(tmp_path):
 
 
 @pytest.mark.slow
-def test_adr_widens_the_ranges_as_ppo_learns(tmp_path):
-    # success = an episode of 100+ steps; ranges narrow while PPO still fails, then widen
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_adr_widens_the_ranges_as_ppo_learns(tmp_path, seed):
+    """Success = an episode of 100+ steps; ranges narrow while PPO still fails, then widen.
+    Measured (seeds 0 / 1 / 2): early success 0 / 0 / 0, smallest range scale 0.01 on each,
+    late success 1.0 / 0.67 / 1.0, final scale 7.1x / 100x / 23x the smallest."""
     spec = run.resolve("ppo", CARTPOLE, sets={
         **PPO, "randomize": {"length": [0.1, 2.0, "log"], "masspole": [0.05, 1.0, "log"]}, "adr": True,
-        "adr_success_return": 100, "adr_alpha": 1.0, "adr_window": 10, "adr_init_scale": 0.2},
+        "adr_success_return": 100, "adr_alpha": 1.0, "adr_window": 10, "adr_init_scale": 0.2, "seed": seed},
         flags={"total_steps": 30_000})
     _, run_dir = run.train(spec, str(tmp_path / "r"), console=False)
     rows = [r for r in rows_of(run_dir) if "randomization/range_scale" in r]
     scale = np.array([r["randomization/range_scale"] for r in rows])
     success = np.array([r["randomization/success_rate"] for r in rows])
     low = int(np.argmin(scale))
-    print(f"ADR: {len(rows)} updates, success {success.round(2).tolist()}, scale {scale.round(3).tolist()}, "
+    print(f"ADR seed {seed}: {len(rows)} updates, success {success.round(2).tolist()}, "
+          f"scale {scale.round(3).tolist()}, "
           f"length [{rows[-1]['randomization/length_low']:.3f}, {rows[-1]['randomization/length_high']:.3f}]")
     assert success[:3].mean() < 0.5 and scale[low] < 0.2  # early failures narrow the ranges
     assert success[-3:].mean() > 0.5
