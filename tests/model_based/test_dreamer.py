@@ -310,25 +310,27 @@ def test_cli_trains_resumes_and_refuses_vector_observations(tmp_path, capsys):
 
 
 # ---- learning (slow) ---------------------------------------------------------------------
-# measured, seed 0 (docs/dreamer.md): dreamer -3.3 (20/20 on the goal), random -33.7 on the
-# same evaluation episodes; reconstruction 26.9 -> 3.4 (0.13), reward 0.023 -> 0.0016 (0.07)
+# measured (docs/dreamer.md), seeds 0 / 1 / 2: dreamer -3.3 / -3.9 / -4.8 (20/20 on the goal
+# each), random -33.7 / -35.1 / -39.6 on the same evaluation episodes; reconstruction loss
+# last/first 0.13 / 0.09 / 0.12, reward loss 0.07 / 0.05 / 0.03
 MARGIN = 20.0
 RECON_RATIO = 0.25
 REWARD_RATIO = 0.25
 
 
 @pytest.mark.slow
-def test_dreamer_beats_the_random_policy_on_pixel_reach_and_its_model_losses_fall(tmp_path):
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_dreamer_beats_the_random_policy_on_pixel_reach_and_its_model_losses_fall(tmp_path, seed):
     """The shipped preset (3,000 env steps, 550 gradient steps): the greedy return over 20
     evaluation episodes beats the random policy's on the same episodes by MARGIN, and the
     reconstruction and reward losses of the last metrics line are below RATIO times those of
     the first (the mean over the 300 pretraining updates)."""
     spec = run.resolve("dreamer", ENV, sets={"tensorboard": False, "progress": "off", "eval_every": 0},
-                       flags={"seed": 0})
+                       flags={"seed": seed})
     summary, run_dir = run.train(spec, run_dir=str(tmp_path / "run"), console=False)
     env = make_env(ENV, spec.trainer.env_kwargs)
     baseline = evaluate(RandomPolicy(RandomConfig(), env.observation_space, env.action_space, 1, 0), ENV,
-                        spec.trainer.eval_episodes, seed=eval_seed(0), env_kwargs=spec.trainer.env_kwargs)
+                        spec.trainer.eval_episodes, seed=eval_seed(seed), env_kwargs=spec.trainer.env_kwargs)
     dreamer_mean, random_mean = summary["eval/return_mean"], baseline["eval/return_mean"]
     assert dreamer_mean >= random_mean + MARGIN, (dreamer_mean, random_mean)
     assert summary["eval/success_rate"] >= 0.8, summary
