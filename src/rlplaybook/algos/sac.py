@@ -41,7 +41,7 @@ from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError
 from rlplaybook.core.spaces import UnitBox
 from rlplaybook.core.streams import check_learnable, missing_stream
-from rlplaybook.nets.q_networks import SquashedGaussianActor, TwinQ
+from rlplaybook.nets.q_networks import SquashedGaussianActor, twin_q_with_target
 
 
 @dataclass
@@ -102,10 +102,7 @@ class SAC(OffPolicyAgent):
         dim = action_space.shape[0]
         hidden, act = config.hidden_sizes, config.activation
         self.actor = SquashedGaussianActor(obs_space, dim, hidden, act)
-        self.critic = TwinQ(obs_space, dim, hidden, act)
-        self.critic_target = TwinQ(obs_space, dim, hidden, act)
-        self.critic_target.load_state_dict(self.critic.state_dict())
-        self.critic_target.requires_grad_(False)
+        self.critic, self.critic_target = twin_q_with_target(obs_space, dim, hidden, act)
         self.temperature = Temperature(config.alpha_init)
         self.log_alpha = self.temperature.log_alpha
         self.log_alpha_range = (math.log(max(config.alpha_min, 1e-12)), math.log(config.alpha_max))
@@ -117,10 +114,7 @@ class SAC(OffPolicyAgent):
         self.multiplier: Any = None  # the constraint's LagrangeMultiplier (bind_cost_multiplier)
         self.cost_q = None
         if config.cost_critic:
-            self.cost_q = TwinQ(obs_space, dim, hidden, act, members=1)
-            self.cost_q_target = TwinQ(obs_space, dim, hidden, act, members=1)
-            self.cost_q_target.load_state_dict(self.cost_q.state_dict())
-            self.cost_q_target.requires_grad_(False)
+            self.cost_q, self.cost_q_target = twin_q_with_target(obs_space, dim, hidden, act, members=1)
             self.cost_q_optimizer = make_adam(self.cost_q, lr=config.lr)
             self.cost_q_target_params = FlatParameters(self.cost_q_target)
             self.checkpointed = (*self.checkpointed, "cost_q", "cost_q_target", "cost_q_optimizer")

@@ -28,7 +28,7 @@ from rlplaybook.algos.off_policy import (
 )
 from rlplaybook.core.config import param
 from rlplaybook.core.spaces import UnitBox
-from rlplaybook.nets.q_networks import DeterministicActor, TwinQ
+from rlplaybook.nets.q_networks import DeterministicActor, twin_q_with_target
 
 
 @dataclass
@@ -47,11 +47,9 @@ def build_td3_networks(agent: Any, obs_space, action_dim: int, config) -> None:
     hidden, act = config.hidden_sizes, config.activation
     agent.actor = DeterministicActor(obs_space, action_dim, hidden, act)
     agent.actor_target = DeterministicActor(obs_space, action_dim, hidden, act)
-    agent.critic = TwinQ(obs_space, action_dim, hidden, act)
-    agent.critic_target = TwinQ(obs_space, action_dim, hidden, act)
-    for online, target in ((agent.actor, agent.actor_target), (agent.critic, agent.critic_target)):
-        target.load_state_dict(online.state_dict())
-        target.requires_grad_(False)
+    agent.actor_target.load_state_dict(agent.actor.state_dict())
+    agent.actor_target.requires_grad_(False)
+    agent.critic, agent.critic_target = twin_q_with_target(obs_space, action_dim, hidden, act)
     agent.actor_optimizer = make_adam(agent.actor, lr=config.lr)
     agent.critic_optimizer = make_adam(agent.critic, lr=config.lr)
     agent.actor_target_params = FlatParameters(agent.actor_target)

@@ -204,6 +204,17 @@ class TwinQ(nn.Module):
         return self.layers[-1](x).squeeze(-1)
 
 
+def twin_q_with_target(obs_space: spaces.Space, action_dim: int, hidden_sizes: Sequence[int],
+                       activation: str, members: int = 2) -> tuple[TwinQ, TwinQ]:
+    """A critic and its target: built separately (each draws its own init, which the target then
+    overwrites), the target a frozen copy of the critic."""
+    critic = TwinQ(obs_space, action_dim, hidden_sizes, activation, members)
+    target = TwinQ(obs_space, action_dim, hidden_sizes, activation, members)
+    target.load_state_dict(critic.state_dict())
+    target.requires_grad_(False)
+    return critic, target
+
+
 class DeterministicActor(nn.Module):
     """mu(s) = tanh(MLP(s)) in [-1, 1]^d (TD3)."""
 

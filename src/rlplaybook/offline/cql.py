@@ -29,7 +29,7 @@ import torch
 from rlplaybook.algos.off_policy import FlatParameters, make_adam, polyak_update
 from rlplaybook.algos.sac import Temperature
 from rlplaybook.core.config import param
-from rlplaybook.nets.q_networks import SquashedGaussianActor, TwinQ
+from rlplaybook.nets.q_networks import SquashedGaussianActor, twin_q_with_target
 from rlplaybook.offline.base import OfflineAgent, OfflineConfig, offline_stats
 from rlplaybook.offline.behaviour import BehaviourKL, behaviour_penalty, behaviour_step
 
@@ -76,10 +76,7 @@ class CQL(OfflineAgent):
         super().__init__(config, obs_space, action_space, n_envs, seed, total_steps)
         dim, hidden, act = self.action_dim, config.hidden_sizes, config.activation
         self.actor = SquashedGaussianActor(obs_space, dim, hidden, act)
-        self.critic = TwinQ(obs_space, dim, hidden, act)
-        self.critic_target = TwinQ(obs_space, dim, hidden, act)
-        self.critic_target.load_state_dict(self.critic.state_dict())
-        self.critic_target.requires_grad_(False)
+        self.critic, self.critic_target = twin_q_with_target(obs_space, dim, hidden, act)
         self.temperature = Temperature(config.alpha_init)
         self.target_entropy = -float(dim)
         self.actor_optimizer = make_adam(self.actor, lr=config.actor_lr)

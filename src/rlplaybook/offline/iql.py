@@ -25,7 +25,7 @@ from torch import nn
 from rlplaybook.algos.off_policy import FlatParameters, make_adam, polyak_update
 from rlplaybook.core.config import param
 from rlplaybook.nets.mlp import MLP
-from rlplaybook.nets.q_networks import LOG_STD_MAX, LOG_STD_MIN, ObsFlattener, TwinQ
+from rlplaybook.nets.q_networks import LOG_STD_MAX, LOG_STD_MIN, ObsFlattener, twin_q_with_target
 from rlplaybook.offline.base import OfflineAgent, OfflineConfig, offline_stats
 from rlplaybook.offline.behaviour import BehaviourKL, behaviour_penalty, behaviour_step
 
@@ -94,10 +94,7 @@ class IQL(OfflineAgent):
         super().__init__(config, obs_space, action_space, n_envs, seed, total_steps)
         dim, hidden, act = self.action_dim, config.hidden_sizes, config.activation
         self.actor = GaussianActor(obs_space, dim, hidden, act)
-        self.critic = TwinQ(obs_space, dim, hidden, act)
-        self.critic_target = TwinQ(obs_space, dim, hidden, act)
-        self.critic_target.load_state_dict(self.critic.state_dict())
-        self.critic_target.requires_grad_(False)
+        self.critic, self.critic_target = twin_q_with_target(obs_space, dim, hidden, act)
         self.value = ValueNet(obs_space, hidden, act)
         self.actor_optimizer = make_adam(self.actor, lr=config.lr)
         self.critic_optimizer = make_adam(self.critic, lr=config.lr)
