@@ -5,12 +5,16 @@ published return for the same algorithm and env.
     .venv/bin/python benchmarks/presets.py                       # every preset below, 5 seeds
     .venv/bin/python benchmarks/presets.py --only dqn/CartPole-v1 --seeds 0 1 2 3 4 5 6 7
     .venv/bin/python benchmarks/presets.py --table               # the markdown table from the JSON
+    .venv/bin/python benchmarks/presets.py --only sac/Pendulum-v1 --set hidden_sizes=256,256 \
+        --label 256x256                                          # a variant, its own rows
 
 Each run is `rlplaybook train ALGO --env ENV --seed S` with the preset and nothing else but
 `eval_every` (the preset's, or a tenth of the budget) so that the curve is recorded; the
-final evaluation is the run's `summary.json`. Results go to benchmarks/results/presets.json
-(one entry per preset and seed: final return, the evaluation curve, wall seconds; re-runs
-replace only their own entries) and the table to stdout.
+final evaluation is the run's `summary.json`. `--set KEY=VALUE` (parsed as the CLI's `--set`
+parses it) runs a variant of the preset, kept under its `--label` beside the preset's rows.
+Results go to benchmarks/results/presets.json (one entry per preset, variant and seed: final
+return, the evaluation curve, the alerts raised, wall seconds; re-runs replace only their own
+entries) and the table to stdout.
 
 RL-Zoo's numbers are from rl-baselines3-zoo's benchmark.md ("Performance of trained agents"):
 one trained agent per row, evaluated for ~150k deterministic steps, at the zoo's own budget
@@ -27,6 +31,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from importlib import resources
 from pathlib import Path
+
+from rlplaybook.core.config import parse_set_args
 
 RESULTS = Path(__file__).resolve().parent / "results" / "presets.json"
 CLASSIC = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "MountainCarContinuous-v0", "Pendulum-v1",
@@ -60,22 +66,24 @@ def shipped_presets() -> list[tuple[str, str]]:
     return found
 
 
-def run_one(algo: str, env: str, seed: int) -> dict:
-    """One full-budget run of the preset; its final evaluation and evaluation curve."""
+def run_one(algo: str, env: str, seed: int, sets: dict | None = None, label: str = "") -> dict:
+    """One full-budget run of the preset (with `sets` on top); its final evaluation and curve."""
     from rlplaybook.experiment import run
 
-    spec = run.resolve(algo, env, sets={"tensorboard": False, "progress": "off"}, flags={"seed": seed})
+    base = {"tensorboard": False, "progress": "off", **(sets or {})}
+    spec = run.resolve(algo, env, sets=base, flags={"seed": seed})
     budget = spec.trainer.total_steps
     every = spec.trainer.eval_every or budget // 10
-    spec = run.resolve(algo, env, sets={"tensorboard": False, "progress": "off", "eval_every": every},
-                       flags={"seed": seed})
+    spec = run.resolve(algo, env, sets={**base, "eval_every": every}, flags={"seed": seed})
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix=f"presets-{algo}-") as root:
         summary, run_dir = run.train(spec, f"{root}/run", console=False)
         rows = [json.loads(line) for line in open(f"{run_dir}/metrics.jsonl")]
     curve = [[r["time/steps"], round(r["eval/return_mean"], 2)] for r in rows if "eval/return_mean" in r]
-    return {"algo": algo, "env": env, "seed": seed, "budget": budget, "eval_every": every,
+    return {"algo": algo, "env": env, "variant": label, "sets": sets or {}, "seed": seed,
+            "budget": budget, "eval_every": every,
             "final": round(summary["eval/return_mean"], 2), "curve": curve,
+            "alerts": summary.get("alerts/by_rule", {}),
             "wall_s": round(time.perf_counter() - start, 1)}
 
 
@@ -83,34 +91,39 @@ def load_results() -> list[dict]:
     return json.loads(RESULTS.read_text()) if RESULTS.exists() else []
 
 
+def _key(r: dict) -> tuple:
+    return r["algo"], r["env"], r.get("variant", ""), r["seed"]
+
+
 def save_results(new: list[dict]) -> list[dict]:
-    done = {(r["algo"], r["env"], r["seed"]) for r in new}
-    merged = [r for r in load_results() if (r["algo"], r["env"], r["seed"]) not in done] + new
-    merged.sort(key=lambda r: (r["algo"], r["env"], r["seed"]))
+    done = {_key(r) for r in new}
+    merged = sorted([r for r in load_results() if _key(r) not in done] + new, key=_key)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(merged, indent=1) + "\n")
     return merged
 
 
 def markdown(results: list[dict]) -> str:
-    by_preset: dict[tuple[str, str], list[dict]] = {}
+    by_preset: dict[tuple[str, str, str], list[dict]] = {}
     for r in results:
-        by_preset.setdefault((r["algo"], r["env"]), []).append(r)
+        by_preset.setdefault(_key(r)[:3], []).append(r)
     lines = ["| algo | env | budget | final return, seed by seed | median | min | RL-Zoo (its budget) |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
-    for (algo, env), rows in sorted(by_preset.items()):
+    for (algo, env, variant), rows in sorted(by_preset.items()):
         rows.sort(key=lambda r: r["seed"])
         finals = [r["final"] for r in rows]
         zoo = RL_ZOO.get((algo, env))
         seeds = ", ".join(f"{r['seed']}: {r['final']:g}" for r in rows)
-        lines.append(f"| {algo} | {env} | {rows[0]['budget']:,} | {seeds} | {statistics.median(finals):g} | "
+        name = f"{algo} ({variant})" if variant else algo
+        lines.append(f"| {name} | {env} | {rows[0]['budget']:,} | {seeds} | {statistics.median(finals):g} | "
                      f"{min(finals):g} | {f'{zoo[0]:g} ({zoo[1]})' if zoo else '-'} |")
     lines += ["", "Evaluation curves (mean of the evaluation episodes at each `eval_every`):", "",
               "| algo | env | seed | curve |", "| --- | --- | --- | --- |"]
-    for (algo, env), rows in sorted(by_preset.items()):
+    for (algo, env, variant), rows in sorted(by_preset.items()):
+        name = f"{algo} ({variant})" if variant else algo
         for r in rows:
             curve = " ".join(f"{v:g}" for _, v in r["curve"])
-            lines.append(f"| {algo} | {env} | {r['seed']} | every {r['eval_every']:,}: {curve} |")
+            lines.append(f"| {name} | {env} | {r['seed']} | every {r['eval_every']:,}: {curve} |")
     return "\n".join(lines)
 
 
@@ -119,8 +132,14 @@ def main() -> None:
     parser.add_argument("--only", nargs="*", default=None, help="ALGO/ENV presets (default: all)")
     parser.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel (one torch thread each)")
+    parser.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a preset field (repeatable), as `rlplaybook train --set`")
+    parser.add_argument("--label", default=None,
+                        help="the variant's name in the table (default: the --set's)")
     parser.add_argument("--table", action="store_true", help="print the table of the saved results only")
     args = parser.parse_args()
+    sets = parse_set_args(args.sets)
+    label = args.label if args.label is not None else " ".join(args.sets)
     if args.table:
         print(markdown(load_results()))
         return
@@ -131,13 +150,13 @@ def main() -> None:
         if unknown:
             raise SystemExit(f"no classic-control preset {sorted(unknown)}; shipped: {presets}")
         presets = [p for p in presets if p in wanted]
-    jobs = [(algo, env, seed) for algo, env in presets for seed in args.seeds]
+    jobs = [(algo, env, seed, sets, label) for algo, env in presets for seed in args.seeds]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         futures = [pool.submit(run_one, *job) for job in jobs]
         new = []
         for job, future in zip(jobs, futures):
             new.append(future.result())
-            print(f"{job}: final {new[-1]['final']}, {new[-1]['wall_s']} s", flush=True)
+            print(f"{job[:3]} {label}: final {new[-1]['final']}, {new[-1]['wall_s']} s", flush=True)
     print(markdown(save_results(new)))
 
 

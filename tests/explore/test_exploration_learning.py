@@ -106,3 +106,23 @@ def test_dqn_with_simhash_solves_noisy_deep_sea_where_plain_dqn_does_not():
     solves("dqn", {**NOISY_DQN, "bonus": "simhash", "simhash_bits": 16, **beta}, DQN_STEPS)
     plain = final_evaluations("dqn", DEEP_SEA, seeds=SEEDS, steps=DQN_STEPS, sets={**NOISY_DQN, "bonus": "none"})
     assert_unsolved(plain, "plain DQN on noisy deep sea 14")
+
+
+# MountainCar-v0, RL-Zoo's PPO settings (benchmarks/exploration_mountaincar.py: the 300k
+# comparison on seeds 0-4, plain PPO beside it). CI runs a fifth of that budget.
+MOUNTAIN_CAR_PPO = {"n_envs": 16, "n_steps": 16, "batch_size": 64, "n_epochs": 4, "gamma": 0.99,
+                    "gae_lambda": 0.98, "ent_coef": 0.0, "normalize_obs": True}
+MOUNTAIN_CAR_RND = {"bonus": "rnd", "bonus_beta": 1.0, "bonus_beta_final": 0.0, "int_value_head": True,
+                    "gamma_int": 0.99, "ext_adv_coef": 2.0, "int_adv_coef": 1.0, "bonus_lr": 1e-4,
+                    "bonus_gradient_steps": 1}
+
+
+@pytest.mark.slow
+def test_ppo_with_rnd_reaches_the_flag_on_mountain_car():
+    """-1 a step until the flag, 200-step limit: -200 is a greedy policy that never gets there.
+    60k steps, final greedy return (10 episodes), seeds 0, 1, 2: -130.4, -133.5, -174.0. No
+    control arm here: with these settings plain PPO also reaches the flag at 60k on two seeds
+    (-170.2, -151.0, -200.0), so the contrast is the benchmark's (at 300k, median -110.5 with
+    RND against -144.4 without, and the bonus arm there first)."""
+    assert_learns("ppo", "MountainCar-v0", seeds=SEEDS, steps=60_000, median=-190.0, floor=-199.5,
+                  sets={**MOUNTAIN_CAR_PPO, **MOUNTAIN_CAR_RND})

@@ -68,17 +68,9 @@ def test_gaussian_kl_is_the_closed_form_and_zero_on_itself():
             {"behaviour_kl": 0.1, "behaviour_bc_steps": 0},
             r"'behaviour_bc_steps': value 0 is out of range \[1, inf\)",
         ),
-        (
-            "td3bc",
-            {"behaviour_kl": 0.1},
-            r"behaviour_kl=0\.1 is not supported here: td3bc's actor is deterministic",
-        ),
-        (
-            "bc",
-            {"behaviour_kl": 0.1},
-            r"behaviour_kl=0\.1 is not supported here: bc's actor is deterministic",
-        ),
-        ("mopo", {"behaviour_kl": 0.1}, r"behaviour_kl=0\.1 is not supported here: the model-based offline"),
+        ("td3bc", {"behaviour_kl": 0.1}, r"unknown config key \(from --set\) for td3bc 'behaviour_kl'"),
+        ("bc", {"behaviour_kl": 0.1}, r"unknown config key \(from --set\) for bc 'behaviour_kl'"),
+        ("mopo", {"behaviour_kl": 0.1}, r"unknown config key \(from --set\) for mopo 'behaviour_kl'"),
     ],
 )
 def test_bad_behaviour_kl_settings_are_one_line_config_errors(algo, sets, match, datasets):
@@ -87,8 +79,16 @@ def test_bad_behaviour_kl_settings_are_one_line_config_errors(algo, sets, match,
             algo, None, sets={**QUIET, "dataset": EXPERT, **sets}, flags={"seed": 0, "total_steps": 10}
         )
     assert "\n" not in str(err.value)
-    if "not supported" in match:
-        assert "allowed: behaviour_kl=0; iql and cql take behaviour_kl>0" in str(err.value)
+
+
+def test_only_the_learners_that_take_the_trust_region_list_its_fields():
+    from rlplaybook.algos.registry import get_algorithm
+    from rlplaybook.core.config import fields_of
+
+    for name in ("iql", "cql"):
+        assert {"behaviour_kl", "behaviour_kl_lr", "behaviour_bc_steps"} <= set(fields_of(get_algorithm(name).Config))
+    for name in ("bc", "td3bc", "mopo", "morel"):
+        assert not any(f.startswith("behaviour_") for f in fields_of(get_algorithm(name).Config)), name
 
 
 def test_the_multiplier_is_safe_lagrange_multiplier():

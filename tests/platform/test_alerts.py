@@ -173,15 +173,44 @@ def test_policy_info_of_spaces():
 # ---- the other persistent and spike rules --------------------------------------------------
 
 def test_clip_fraction_near_zero_or_one_for_several_updates():
-    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=3)) == ["clip_fraction"]
-    assert rules_fired(steady("ppo/clip_fraction", 0.97, n=3)) == ["clip_fraction"]
-    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=2)) == []  # not yet "several"
+    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=13)) == ["clip_fraction"]
+    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=3), alert_clip_warmup=0) == ["clip_fraction"]
+    assert rules_fired(steady("ppo/clip_fraction", 0.97, n=3)) == ["clip_fraction"]  # near 1: from the start
+    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=2), alert_clip_warmup=0) == []  # not yet "several"
     assert rules_fired(steady("ppo/clip_fraction", 0.15, n=20)) == []
 
 
+def test_clip_fraction_near_zero_is_by_design_early_and_once_the_lr_is_annealed():
+    # RL-Zoo's PPO Acrobot-v1 (the preset, greedy -98): clip 0 in its first 3 updates, ~0.5% all
+    # run, 0 again as the linear schedule takes lr 3e-4 towards 0
+    start = [(4096 * (i + 1), {"ppo/clip_fraction": 0.0, "optim/lr_policy": 3e-4}) for i in range(3)]
+    middle = [(4096 * (i + 4), {"ppo/clip_fraction": 0.005, "optim/lr_policy": 3e-4 * (1 - i / 240)})
+              for i in range(160)]
+    end = [(4096 * (i + 164), {"ppo/clip_fraction": 0.0, "optim/lr_policy": 3e-4 * (0.33 - i / 240)})
+           for i in range(70)]
+    assert rules_fired(start + middle + end) == []
+    # the same zeros while the lr is still at its start: steps too timid
+    timid = [(step, {**row, "optim/lr_policy": 3e-4}) for step, row in end]
+    assert rules_fired(start + middle + timid) == ["clip_fraction"]
+    assert rules_fired(start + middle + end, alert_clip_lr_frac=0.0) == ["clip_fraction"]
+
+
+def test_small_steps_that_get_somewhere_are_not_too_timid():
+    # Acrobot's first updates: clip 0 while the return climbs from -500 (the real stream:
+    # -479, -454, -434 at updates 11-13); the same clip fraction with a flat return alerts
+    climbing = [(4096 * i, {"ppo/clip_fraction": 0.0, "episode/return_mean": -500.0 + 25 * max(0, i - 10)})
+                for i in range(1, 20)]
+    assert rules_fired(climbing) == []
+    flat = [(step, {**row, "episode/return_mean": -500.0}) for step, row in climbing]
+    assert rules_fired(flat) == ["clip_fraction"]
+    assert rules_fired(climbing, alert_return_flat=10.0) == ["clip_fraction"]
+
+
 def test_sac_alpha_high_for_long():
-    assert rules_fired(steady("sac/alpha", 1.5, n=20)) == ["alpha_high"]
-    assert rules_fired(steady("sac/alpha", 1.5, n=19)) == []
+    # three logged updates running (SAC logs every 1,000 env steps: 20 would outlast a Pendulum run)
+    assert rules_fired(steady("sac/alpha", 1.5, n=3)) == ["alpha_high"]
+    assert rules_fired(steady("sac/alpha", 1.5, n=2)) == []
+    assert rules_fired(steady("sac/alpha", 1.5, n=19), alert_alpha_patience=20) == []
     assert rules_fired(steady("sac/alpha", 0.2, n=50)) == []
 
 
@@ -190,6 +219,20 @@ def test_critic_loss_spike():
     assert rules_fired(rows) == []
     assert rules_fired(rows + [(1100, {"sac/critic1_loss": 30.0})]) == ["critic_spike"]
     assert rules_fired(rows + [(1100, {"sac/critic1_loss": 5.0})]) == []
+
+
+def test_a_critic_spike_is_judged_against_the_value_scale():
+    # DQN MountainCar reaching the flag for the first time (a healthy preset run, seed 0): the
+    # loss jumps from ~1e-4 to 0.14 while Q ~ -45, TD errors ~1% of the value: not a spike
+    quiet = [(i * 1000, {"dqn/loss": 1.3e-4 * (1 + 0.2 * (i % 3)), "dqn/q_mean": -45.0}) for i in range(10)]
+    flag = [(10_000, {"dqn/loss": 0.144, "dqn/q_mean": -46.0})]
+    assert rules_fired(quiet + flag) == []
+    # the same jump where the loss is large against Q: fires; so does a critic off by its own scale
+    assert rules_fired(quiet + [(10_000, {"dqn/loss": 40.0, "dqn/q_mean": -46.0})]) == ["critic_spike"]
+    near_zero_q = [(i * 1000, {"dqn/loss": 1.3e-4, "dqn/q_mean": -0.5}) for i in range(10)]
+    assert rules_fired(near_zero_q + [(10_000, {"dqn/loss": 0.144, "dqn/q_mean": -0.5})]) == ["critic_spike"]
+    # the threshold is a field; 0 restores the median-only rule
+    assert rules_fired(quiet + flag, alert_critic_rel=0.0) == ["critic_spike"]
 
 
 def test_model_error_falling_while_return_flat():
@@ -216,36 +259,66 @@ def test_dreamer_kl_collapse():
 # ---- negative_ev ---------------------------------------------------------------------------
 
 def ev_rows(evs, adv_std=1.0, start=0, every=256):
-    return [(start + i * every, {"explained_variance": ev, "adv/std": adv_std}) for i, ev in enumerate(evs)]
+    """Updates of `every` env steps; adv_std=None: an algorithm that logs no adv/std (REINFORCE)."""
+    extra = {} if adv_std is None else {"adv/std": adv_std}
+    return [(start + i * every, {"explained_variance": ev, **extra}) for i, ev in enumerate(evs)]
 
 
 def test_negative_explained_variance():
+    # updates of 256 env steps, each its own pool (alert_ev_samples=256)
     warm = ev_rows([0.5] * 10)
-    assert rules_fired(warm + ev_rows([-0.3] * 3, start=2560)) == ["negative_ev"]
-    assert rules_fired(warm + ev_rows([-0.3] * 2 + [0.4] * 5, start=2560)) == []
+    assert rules_fired(warm + ev_rows([-0.3] * 3, start=2560), alert_ev_samples=256) == ["negative_ev"]
+    assert rules_fired(warm + ev_rows([-0.3] * 2 + [0.4] * 5, start=2560), alert_ev_samples=256) == []
     # a critic that never trains (vf_coef = 0): EV just under 0 from the start, targets varying
-    dead = ev_rows([-0.02 - 0.01 * (i % 3) for i in range(20)])
-    backend, printed = feed(dead)
+    dead = ev_rows([-0.03 - 0.01 * (i % 3) for i in range(20)])
+    backend, printed = feed(dead, alert_ev_samples=256)
     assert [a.step for a in backend.alerts] == [12 * 256]  # after the 10-update warm-up
-    assert "value-target variance 0.98" in printed[0]
+    assert "value-target variance 0.9" in printed[0]
+    # pooled over the default 1,024 env steps (4 updates here) the warm-up is 10 pools long
+    backend, printed = feed(ev_rows([-0.03 - 0.01 * (i % 3) for i in range(60)]))
+    assert [a.step for a in backend.alerts] == [42 * 256]
+    assert "pooled over the last 1024 env steps" in printed[0]
+
+
+def test_negative_ev_needs_more_than_a_constant_baselines_noise():
+    # REINFORCE CartPole (the preset, greedy 442): its baseline is nearly constant, pooled EV
+    # -0.017 to 0.022 after the warm-up; a dead A2C critic (vf_coef=0) reads -0.063 to -0.024
+    constant = ev_rows([-0.012, -0.017, -0.004, 0.01] * 30, adv_std=None)
+    assert rules_fired(constant) == []
+    assert rules_fired(constant, alert_ev_floor=0.0) == ["negative_ev"]
+    assert rules_fired(ev_rows([-0.04, -0.03, -0.05] * 40)) == ["negative_ev"]
+
+
+def test_negative_ev_is_pooled_over_small_updates():
+    # A2C CartPole: 8 envs x 5 steps, 40 transitions an update, EV flipping sign by chance
+    # around a positive mean (a healthy run); per update, three negatives in a row are common
+    noisy = ev_rows([-0.2, -0.3, -0.1, 0.6, 0.5, 0.4] * 60, every=40)
+    assert len(rules_fired(noisy, alert_ev_samples=40)) > 50  # one alert for every stretch
+    assert rules_fired(noisy) == []
+    # a dead critic whose EV is negative on average but positive one update in three: never
+    # three negatives in a row, so only the pooled EV sees it
+    dead = ev_rows([-0.1, -0.2, 0.05] * 120, every=40)
+    assert rules_fired(dead, alert_ev_samples=40) == []
+    assert rules_fired(dead) == ["negative_ev"]
 
 
 def test_negative_ev_ignored_early_and_when_targets_are_near_constant():
     # the first updates: random critic, moving targets (make demo: negative at steps 512-1280)
     early = ev_rows([0.04, -0.14, -0.4, -0.3, -0.31, 0.04, 0.14, 0.27])
-    assert rules_fired(early) == []
-    assert rules_fired(early, alert_ev_warmup=0) == ["negative_ev"]
+    assert rules_fired(early, alert_ev_samples=256) == []
+    assert rules_fired(early, alert_ev_warmup=0, alert_ev_samples=256) == ["negative_ev"]
     # converged CartPole: every episode reaches the 500-step limit and the returns are ~constant,
     # Var[targets] ~1e-6 against a peak ~200: EV swings to -2 and back, noise
     learning = ev_rows([0.9] * 20, adv_std=4.0)  # Var[R] = 16 / 0.1 = 160
     converged = ev_rows([-0.5, -2.0, -0.9, 0.3, -1.2, -0.8, -0.4] * 10, adv_std=0.0015, start=20 * 256)
-    assert rules_fired(learning + converged) == []
-    assert "negative_ev" in rules_fired(learning + converged, alert_ev_var_frac=0.0)
+    assert rules_fired(learning + converged, alert_ev_samples=256) == []
+    assert "negative_ev" in rules_fired(learning + converged, alert_ev_var_frac=0.0, alert_ev_samples=256)
     # the same negative EV with targets as spread as before: alerts
-    assert rules_fired(learning + ev_rows([-0.5] * 3, adv_std=5.0, start=20 * 256)) == ["negative_ev"]
+    spread = ev_rows([-0.5] * 3, adv_std=5.0, start=20 * 256)
+    assert rules_fired(learning + spread, alert_ev_samples=256) == ["negative_ev"]
     # without adv/std (REINFORCE) the variance is unknown: judged after the warm-up
-    assert rules_fired(steady("explained_variance", -0.3, n=12)) == []
-    assert rules_fired(steady("explained_variance", -0.3, n=13)) == ["negative_ev"]
+    assert rules_fired(steady("explained_variance", -0.3, n=12), alert_ev_samples=100) == []
+    assert rules_fired(steady("explained_variance", -0.3, n=13), alert_ev_samples=100) == ["negative_ev"]
 
 
 def test_target_variance_from_rollout_statistics():
@@ -270,13 +343,33 @@ def test_any_nan():
 
 def test_one_alert_per_stretch_of_trouble_and_rearm():
     trouble = steady("explained_variance", -0.5, n=8)
-    healthy = steady("explained_variance", 0.5, n=2, start=800)
-    again = steady("explained_variance", -0.5, n=3, start=1000)
-    backend, printed = feed(trouble + healthy + again, alert_ev_warmup=0)
+    healthy = steady("explained_variance", 0.5, n=3, start=800)
+    again = steady("explained_variance", -0.5, n=3, start=1100)
+    backend, printed = feed(trouble + healthy + again, alert_ev_warmup=0, alert_ev_samples=100)
     assert [a.rule for a in backend.alerts] == ["negative_ev", "negative_ev"]
-    assert [a.step for a in backend.alerts] == [200, 1200]
+    assert [a.step for a in backend.alerts] == [200, 1300]
     assert len(printed) == 2 and printed[0].startswith("ALERT [negative_ev] step 200:")
     assert backend.summary() == {"alerts/count": 2, "alerts/by_rule": {"negative_ev": 2}}
+
+
+def test_a_flickering_signal_is_one_stretch_of_trouble():
+    # clip fraction at 0 with a one-update blip every fourth update (PPO MountainCar-v0 with
+    # RL-Zoo's settings): re-arming after one quiet event alerted 60+ times in one run
+    flicker = [(i * 256, {"ppo/clip_fraction": 0.01 if i % 4 == 3 else 0.0}) for i in range(400)]
+    assert [a.step for a in feed(flicker)[0].alerts] == [14 * 256]  # after the 10-update warm-up
+    # it ends once the clip fraction has been healthy for `patience` updates running
+    healthy = [(400 * 256 + i * 256, {"ppo/clip_fraction": 0.2}) for i in range(3)]
+    again = [(403 * 256 + i * 256, {"ppo/clip_fraction": 0.0}) for i in range(3)]
+    assert [a.step for a in feed(flicker + healthy + again)[0].alerts] == [14 * 256, 405 * 256]
+
+
+def test_an_event_without_the_rules_keys_does_not_rearm_it():
+    # SAC: an evaluation line between two training lines is not a recovery of alpha
+    high = steady("sac/alpha", 1.5, n=3, every=1000)
+    evaluation = [(3500, {"eval/return_mean": -1200.0})]
+    more = steady("sac/alpha", 1.5, n=2, start=4000, every=1000)
+    backend, _ = feed(high + evaluation + more)
+    assert [(a.rule, a.step) for a in backend.alerts] == [("alpha_high", 2000)]
 
 
 def test_thresholds_come_from_the_config():
@@ -307,7 +400,9 @@ def test_real_ppo_streams():
                                        ("alert_patience", "0"), ("alerts", "maybe"),
                                        ("alert_kl_floor", "-0.1"), ("alert_ev_warmup", "-1"),
                                        ("alert_ev_var_frac", "1.5"), ("alert_entropy_drop", "-1"),
-                                       ("alert_entropy_std_frac", "x")])
+                                       ("alert_entropy_std_frac", "x"), ("alert_ev_samples", "0"),
+                                       ("alert_critic_rel", "-1"), ("alert_ev_floor", "0.5"),
+                                       ("alert_clip_warmup", "-1"), ("alert_clip_lr_frac", "2")])
 def test_bad_alert_settings_are_config_errors(key, value):
     with pytest.raises(ConfigError, match=key):
         run.resolve("random", "CartPole-v1", sets={key: value})

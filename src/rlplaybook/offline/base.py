@@ -11,7 +11,7 @@ off-policy replay rhythm of algos/off_policy.py: `observe` stores, `update` samp
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 import torch
@@ -31,30 +31,6 @@ OBS_STD_EPS = 1e-3  # added to the state std (Fujimoto & Gu 2021, section 5)
 class OfflineConfig(OffPolicyConfig):
     normalize_obs: bool = param(False, "normalise states by the dataset's mean and std (acting too)")
     log_every: int = param(1_000, "gradient steps between metric lines (offline; env steps online)", min=1)
-    # the KL trust region to the behaviour policy (offline/behaviour.py)
-    behaviour_kl: float = param(
-        0.0, "budget epsilon (nats) on KL(pi || pi_beta), held by a Lagrange multiplier (0: off)", min=0.0
-    )
-    behaviour_kl_lr: float = param(
-        0.1,
-        "multiplier step size per gradient step: lambda += lr (KL - epsilon)",
-        min=0.0,
-        min_exclusive=True,
-    )
-    behaviour_bc_steps: int = param(5_000, "first gradient steps, fitting pi_beta by max likelihood", min=1)
-    behaviour_bc_lr: float = param(1e-3, "Adam rate of pi_beta's fit", min=0.0, min_exclusive=True)
-    # why a learner refuses behaviour_kl > 0 (None: it takes it)
-    behaviour_kl_refusal: ClassVar[str | None] = (
-        "the model-based offline learners (mopo, morel) do not implement it"
-    )
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.behaviour_kl > 0 and self.behaviour_kl_refusal is not None:
-            raise ConfigError(
-                f"behaviour_kl={self.behaviour_kl:g} is not supported here: {self.behaviour_kl_refusal} "
-                f"(allowed: behaviour_kl=0; iql and cql take behaviour_kl>0)"
-            )
 
 
 class OfflineAgent(OffPolicyAgent):
@@ -76,7 +52,7 @@ class OfflineAgent(OffPolicyAgent):
         size = int(np.prod(obs_space.shape)) if obs_space.shape else 1
         self.obs_mean, self.obs_std = torch.zeros(size), torch.ones(size)
         self._batch: ReplayBatch | None = None
-        self.behaviour: Any = None  # offline/behaviour.BehaviourKL when behaviour_kl > 0
+        self.behaviour: Any = None  # offline/behaviour.BehaviourKL (IQL, CQL) when behaviour_kl > 0
         self.checkpointed = (*self.checkpointed, "obs_mean", "obs_std")
 
     # ---- the dataset ----------------------------------------------------------------

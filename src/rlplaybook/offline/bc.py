@@ -9,7 +9,7 @@ batch 256). The floor every offline RL method must beat on the same data (docs/o
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import torch
 
@@ -20,9 +20,7 @@ from rlplaybook.offline.base import OfflineAgent, OfflineConfig, offline_stats
 
 @dataclass
 class BCConfig(OfflineConfig):
-    behaviour_kl_refusal: ClassVar[str | None] = (
-        "bc's actor is deterministic, and it is pi_beta's own fit already"
-    )
+    pass
 
 
 class BC(OfflineAgent):

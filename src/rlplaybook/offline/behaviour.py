@@ -21,18 +21,37 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import nn
 
 from rlplaybook.algos.off_policy import make_adam
+from rlplaybook.core.config import param
 from rlplaybook.safe.lagrange import LagrangeMultiplier
 
 # (actor, states) -> (mean, log_std) of the actor's Gaussian (pre-squash for CQL)
 GaussianOf = Callable[[nn.Module, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 # (actor, states, dataset actions) -> log pi(a|s)
 LogLikelihood = Callable[[nn.Module, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclass
+class BehaviourKLConfig:
+    """The fields of the learners that take the trust region (IQL, CQL); the others (bc,
+    td3bc: deterministic actors, for which KL(pi || pi_beta) is infinite; mopo, morel) do not
+    list them, and `--set behaviour_kl=...` there is an unknown key."""
+
+    behaviour_kl: float = param(
+        0.0, "budget epsilon (nats) on KL(pi || pi_beta), held by a Lagrange multiplier (0: off)", min=0.0
+    )
+    behaviour_kl_lr: float = param(
+        0.1, "multiplier step size per gradient step: lambda += lr (KL - epsilon)", min=0.0,
+        min_exclusive=True,
+    )
+    behaviour_bc_steps: int = param(5_000, "first gradient steps, fitting pi_beta by max likelihood", min=1)
+    behaviour_bc_lr: float = param(1e-3, "Adam rate of pi_beta's fit", min=0.0, min_exclusive=True)
 
 
 def gaussian_kl(

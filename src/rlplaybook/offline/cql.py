@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import torch
 
@@ -31,11 +31,11 @@ from rlplaybook.algos.sac import Temperature
 from rlplaybook.core.config import param
 from rlplaybook.nets.q_networks import SquashedGaussianActor, twin_q_with_target
 from rlplaybook.offline.base import OfflineAgent, OfflineConfig, offline_stats
-from rlplaybook.offline.behaviour import BehaviourKL, behaviour_penalty, behaviour_step
+from rlplaybook.offline.behaviour import BehaviourKL, BehaviourKLConfig, behaviour_penalty, behaviour_step
 
 
 @dataclass
-class CQLConfig(OfflineConfig):
+class CQLConfig(BehaviourKLConfig, OfflineConfig):
     cql_alpha: float = param(5.0, "weight of the conservative penalty (paper, Gym tasks: 5)", min=0.0)
     n_actions: int = param(10, "actions sampled per state and source for the log-sum-exp", min=1)
     actor_lr: float = param(
@@ -44,7 +44,6 @@ class CQLConfig(OfflineConfig):
     tau: float = param(0.005, "Polyak rate of the target critics", min=0.0, max=1.0, min_exclusive=True)
     alpha_init: float = param(1.0, "initial SAC temperature alpha", min=0.0, min_exclusive=True)
     learn_alpha: bool = param(True, "learn alpha towards the target entropy -|A|")
-    behaviour_kl_refusal: ClassVar[str | None] = None
 
 
 def pre_squash(actor, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

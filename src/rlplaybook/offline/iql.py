@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import torch
 from torch import nn
@@ -27,18 +27,17 @@ from rlplaybook.core.config import param
 from rlplaybook.nets.mlp import MLP
 from rlplaybook.nets.q_networks import LOG_STD_MAX, LOG_STD_MIN, ObsFlattener, twin_q_with_target
 from rlplaybook.offline.base import OfflineAgent, OfflineConfig, offline_stats
-from rlplaybook.offline.behaviour import BehaviourKL, behaviour_penalty, behaviour_step
+from rlplaybook.offline.behaviour import BehaviourKL, BehaviourKLConfig, behaviour_penalty, behaviour_step
 
 
 @dataclass
-class IQLConfig(OfflineConfig):
+class IQLConfig(BehaviourKLConfig, OfflineConfig):
     expectile: float = param(
         0.7, "expectile tau of the value regression (0.5: the mean)", min=0.5, max=1.0, min_exclusive=False
     )
     beta: float = param(3.0, "inverse temperature of the advantage weights", min=0.0)
     max_weight: float = param(100.0, "clip of the advantage weights exp(beta A)", min=0.0, min_exclusive=True)
     tau: float = param(0.005, "Polyak rate of the target critics", min=0.0, max=1.0, min_exclusive=True)
-    behaviour_kl_refusal: ClassVar[str | None] = None
 
 
 class GaussianActor(nn.Module):

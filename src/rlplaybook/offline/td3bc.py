@@ -13,7 +13,7 @@ actions in the unit box):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import torch
 
@@ -32,10 +32,6 @@ class TD3BCConfig(OfflineConfig):
     target_policy_noise: float = param(0.2, "target smoothing noise std sigma~", min=0.0)
     target_noise_clip: float = param(0.5, "clip of the target smoothing noise c", min=0.0)
     action_noise: float = param(0.1, "exploration noise std when fine-tuned online", min=0.0)
-    behaviour_kl_refusal: ClassVar[str | None] = (
-        "td3bc's actor is deterministic, so KL(pi || pi_beta) is infinite; "
-        "its BC term (alpha) is its trust region"
-    )
 
 
 class TD3BC(OfflineAgent):

@@ -18,17 +18,23 @@ Rules (seed, "Recommended Dashboards" and "Diagnostics & Debugging"):
                                      H_0 = max(first value, entropy at init); or the
                                      entropy-equivalent std exp(H_t/d - 1/2 log 2 pi e)
                                      < entropy_std_frac * action range
-  clip_fraction     f_clip < clip_low or > clip_high, `patience` updates running
-  alpha_high        SAC alpha > alpha_max for `alpha_patience` updates running
-  critic_spike      critic loss > critic_spike_factor * median(earlier losses)
+  clip_fraction     f_clip < clip_low or > clip_high, `patience` updates running; near 0 is not
+                    judged in the first clip_warmup updates nor once the learning rate has been
+                    annealed below clip_lr_frac of its first value, nor while
+                    episode/return_mean climbs (> return_flat) since the small steps began
+  alpha_high        SAC alpha > alpha_max for `alpha_patience` logged updates running
+  critic_spike      critic loss > critic_spike_factor * median(earlier losses) and
+                    sqrt(loss) > critic_rel * (|Q| + 1), Q the logged mean estimate
   model_vs_return   model/one_step_loss fell by model_drop over `window` events while
                     episode/return_mean moved less than return_flat (relative)
   plan_gap          |plan_value - realized_return| / (|realized_return| + 1) > plan_gap,
                     `patience` events running
   dreamer_kl        dreamer/kl < dreamer_kl_min for `patience` events running (posterior collapse)
-  negative_ev       explained_variance < 0 for `patience` judged updates running; an update is
-                    judged after the first ev_warmup updates and when Var[value targets] >=
-                    ev_var_frac * its peak so far (EV of near-constant targets is noise)
+  negative_ev       explained_variance, pooled over the updates of the last ev_samples env
+                    steps, < ev_floor for `patience` judged updates running; an update is judged
+                    after the first ev_warmup updates (and ev_warmup pools of env steps) and
+                    when Var[value targets] >= ev_var_frac * its peak so far (EV of
+                    near-constant targets is noise)
   nan               any metric is NaN or infinite
 
 Why the three re-derived rules look the way they do: on healthy PPO CartPole runs (the
@@ -59,6 +65,10 @@ ENTROPY_KEYS = ("ppo/entropy", "a2c/entropy", "reinforce/entropy")
 KL_KEYS = ("ppo/approx_kl", "ppo/kl_mean")
 CRITIC_KEYS = ("sac/critic1_loss", "sac/critic2_loss", "td3/critic1_loss", "td3/critic2_loss",
                "dqn/loss")
+# the value estimate beside each critic loss: the scale its TD errors are judged against
+CRITIC_Q_KEYS = {"sac/critic1_loss": "sac/q_mean", "sac/critic2_loss": "sac/q_mean",
+                 "td3/critic1_loss": "td3/q_mean", "td3/critic2_loss": "td3/q_mean",
+                 "dqn/loss": "dqn/q_mean"}
 
 
 @dataclass
@@ -84,19 +94,35 @@ class AlertsConfig:
                                     min=0.0, max=1.0)
     alert_ev_warmup: int = param(10, "negative EV: updates ignored at the start (the critic "
                                  "begins from random weights and chases moving targets)", min=0)
+    alert_ev_samples: int = param(1024, "negative EV: judged on the EV pooled over the latest "
+                                  "updates spanning at least this many env steps (one small "
+                                  "A2C batch's EV is noise)", min=1)
+    alert_ev_floor: float = param(-0.02, "negative EV: the pooled EV must fall below this (a baseline "
+                                  "that is nearly constant reads EV 0 +- 0.02: REINFORCE's)", max=0.0)
     alert_ev_var_frac: float = param(0.01, "negative EV: ignored while the value targets' variance "
                                      "is below this fraction of its peak so far (EV of "
                                      "near-constant targets is noise)", min=0.0, max=1.0)
     alert_clip_low: float = param(0.001, "clip fraction counts as near 0 below this", min=0.0, max=1.0)
     alert_clip_high: float = param(0.9, "clip fraction counts as near 1 above this", min=0.0, max=1.0)
+    alert_clip_warmup: int = param(10, "clip fraction near 0: the first updates are not judged (a fresh "
+                                   "policy's first steps clip little)", min=0)
+    alert_clip_lr_frac: float = param(0.5, "clip fraction near 0: not judged once the learning rate has "
+                                      "been annealed below this fraction of its first value (small "
+                                      "steps by design)", min=0.0, max=1.0)
     alert_alpha_max: float = param(1.0, "SAC temperature alpha above this for long", min=0.0)
-    alert_alpha_patience: int = param(20, "updates alpha must stay high to count as 'long'", min=1)
+    alert_alpha_patience: int = param(3, "logged updates running alpha must stay high to count as "
+                                      "'long' (SAC logs every log_every env steps: 3 x 1,000 by default)",
+                                      min=1)
     alert_critic_spike_factor: float = param(10.0, "critic loss above this times its running median",
                                              min=1.0)
+    alert_critic_rel: float = param(0.1, "critic spike: only when sqrt(loss) is also above this "
+                                    "fraction of |Q| + 1 (the value scale the critic predicts)",
+                                    min=0.0)
     alert_model_drop: float = param(0.3, "model error counts as falling when it drops by this fraction",
                                     min=0.0, max=1.0)
     alert_return_flat: float = param(0.05, "return counts as flat when it moves less than this "
-                                     "(relative to |return| + 1)", min=0.0)
+                                     "(relative to |return| + 1; model_vs_return, clip fraction "
+                                     "near 0)", min=0.0)
     alert_plan_gap: float = param(0.5, "plan value vs realized return: relative gap that alerts",
                                   min=0.0)
     alert_dreamer_kl_min: float = param(1e-3, "Dreamer KL below this counts as collapsed", min=0.0)
@@ -119,9 +145,12 @@ class Alert:
 
 
 class Rule:
-    """`check(metrics, step)` -> (key, value, message) while the pathology is present, else None."""
+    """`check(metrics, step)` -> (key, value, message) while the pathology is present, else None.
+    `keys`: the metrics the rule reads (None: any); an event with none of them (an evaluation
+    line between two updates) is not shown to the rule and leaves its alert state alone."""
 
     name = "rule"
+    keys: tuple[str, ...] | None = None
 
     def check(self, metrics: Mapping[str, Any], step: int) -> tuple[str, float, str] | None:
         raise NotImplementedError
@@ -135,13 +164,21 @@ def _first(metrics: Mapping[str, Any], keys: tuple[str, ...]) -> tuple[str, floa
     return None
 
 
-class SpikeRule(Rule):
-    """value > factor * running median of the earlier values of the same key."""
+class CriticSpikeRule(Rule):
+    """A critic loss above `factor` x the running median of its earlier values, and large
+    against the values the critic predicts: sqrt(loss), about the RMS TD error of a squared
+    (or Huber) loss, above `rel` x (|Q| + 1) with Q the logged mean estimate. The second test
+    is what keeps healthy discovery quiet: a -1-per-step task (MountainCar, Acrobot) has
+    near-consistent targets and a loss ~1e-4 until the first goal is reached, when it jumps
+    1,000x to ~0.1 against Q ~ -45 (TD errors of 1% of the value); a diverging critic is off
+    by a sizeable part of what it predicts. Without a logged Q only the median test applies."""
 
-    def __init__(self, name: str, keys: tuple[str, ...], factor: float, min_history: int,
-                 floor: float = 0.0, history: int = 200) -> None:
-        self.name, self.keys, self.factor, self.min_history = name, keys, factor, min_history
-        self.floor = floor
+    name = "critic_spike"
+
+    def __init__(self, keys: tuple[str, ...], q_keys: Mapping[str, str], factor: float, rel: float,
+                 min_history: int, history: int = 200) -> None:
+        self.keys, self.q_keys, self.factor, self.rel = keys, q_keys, factor, rel
+        self.min_history = min_history
         self.history: dict[str, deque[float]] = {k: deque(maxlen=history) for k in keys}
 
     def check(self, metrics, step):
@@ -150,33 +187,93 @@ class SpikeRule(Rule):
             found = _first(metrics, (key,))
             if found is None:
                 continue
-            past = self.history[key]
-            if len(past) >= self.min_history:
+            loss, past = found[1], self.history[key]
+            if len(past) >= self.min_history and hit is None:
                 median = float(np.median(past))
-                spike = found[1] > self.factor * median and found[1] > self.floor
-                if median > 0 and spike and hit is None:
-                    hit = (key, found[1], f"{key} = {found[1]:.4g} is {found[1] / median:.1f}x its "
-                           f"running median {median:.4g} (threshold {self.factor:g}x)")
-            past.append(found[1])
+                q = _first(metrics, (self.q_keys[key],)) if key in self.q_keys else None
+                scale = None if q is None else self.rel * (abs(q[1]) + 1.0)
+                large = scale is None or math.sqrt(max(loss, 0.0)) > scale
+                if median > 0 and loss > self.factor * median and large:
+                    against = "" if q is None else (f"; sqrt(loss) {math.sqrt(loss):.3g} > {self.rel:g} x "
+                                                    f"(|{self.q_keys[key]}| + 1) = {scale:.3g}")
+                    hit = (key, loss, f"{key} = {loss:.4g} is {loss / median:.1f}x its running median "
+                           f"{median:.4g} (threshold {self.factor:g}x){against}")
+            past.append(loss)
         return hit
 
 
 class PersistentRule(Rule):
-    """`bad(value)` true for `patience` consecutive events of the key."""
+    """`bad(value)` true for `patience` consecutive events of the key. Once firing it stays
+    firing until the value has been fine for `patience` events running, so a signal that
+    flickers across its threshold (a clip fraction of 0 with a blip every few updates) is one
+    stretch of trouble, not an alert per flicker."""
 
     def __init__(self, name: str, keys: tuple[str, ...], bad: Callable[[float], bool],
                  describe: Callable[[str, float, int], str], patience: int) -> None:
         self.name, self.keys, self.bad, self.describe, self.patience = name, keys, bad, describe, patience
-        self.run = 0
+        self.run = self.fine = 0
+        self.firing = False
 
     def check(self, metrics, step):
         found = _first(metrics, self.keys)
         if found is None:
             return None
-        self.run = self.run + 1 if self.bad(found[1]) else 0
+        bad = self.bad(found[1])
+        self.run, self.fine = (self.run + 1, 0) if bad else (0, self.fine + 1)
         if self.run >= self.patience:
-            return found[0], found[1], self.describe(found[0], found[1], self.run)
+            self.firing = True
+        elif self.fine >= self.patience:
+            self.firing = False
+        if self.firing:
+            return found[0], found[1], self.describe(found[0], found[1], max(self.run, 1))
         return None
+
+
+class ClipFractionRule(PersistentRule):
+    """PPO's clip fraction near 0 (steps too timid) or near 1 (over-stepping), `patience`
+    updates running. Small steps are trouble only when they get nowhere, so near 0 is not
+    judged in the first `warmup` updates, once a schedule has annealed the learning rate
+    (`optim/lr_policy`) below `lr_frac` of its first value (small steps by design), nor while
+    `episode/return_mean` has risen by more than `flat` (relative to |R| + 1) since the stretch
+    of small steps began. RL-Zoo's PPO Acrobot-v1 settings clip nothing in their first 14
+    updates, while every episode still ends at the 500-step limit and then while the return
+    climbs, ~0.5% of samples after that, and nothing in their last updates as lr goes to 0."""
+
+    def __init__(self, low: float, high: float, patience: int, warmup: int, lr_frac: float,
+                 flat: float) -> None:
+        super().__init__("clip_fraction", ("ppo/clip_fraction",), self.bad_value, self.message, patience)
+        self.low, self.high, self.warmup, self.lr_frac, self.flat = low, high, warmup, lr_frac, flat
+        self.updates = 0
+        self.first_lr: float | None = None
+        self.stretch_return: float | None = None  # episode/return_mean when the small steps began
+        self.judge_low = False
+
+    def bad_value(self, v: float) -> bool:
+        return v > self.high or (self.judge_low and v < self.low)
+
+    @staticmethod
+    def message(k: str, v: float, n: int) -> str:
+        return (f"{k} = {v:.3g} near {'0 (steps too timid)' if v < 0.5 else '1 (over-stepping)'}"
+                f" for {n} updates (healthy 0.1-0.3)")
+
+    def check(self, metrics, step):
+        if _first(metrics, self.keys) is None:
+            return None
+        self.updates += 1
+        lr = _first(metrics, ("optim/lr_policy",))
+        if lr is not None and self.first_lr is None:
+            self.first_lr = lr[1]
+        annealed = lr is not None and self.first_lr is not None and lr[1] < self.lr_frac * self.first_lr
+        small = metrics["ppo/clip_fraction"] < self.low and self.updates > self.warmup and not annealed
+        ret = _first(metrics, ("episode/return_mean",))
+        if not small:
+            self.stretch_return = None
+        elif self.stretch_return is None and ret is not None:
+            self.stretch_return = ret[1]
+        rising = (ret is not None and self.stretch_return is not None
+                  and ret[1] - self.stretch_return > self.flat * (abs(self.stretch_return) + 1.0))
+        self.judge_low = small and not rising
+        return super().check(metrics, step)
 
 
 # differential entropy of N(0, 1) in one dimension: H = 1/2 log(2 pi e) + log std
@@ -222,6 +319,7 @@ class EntropyCollapseRule(Rule):
     the action range. Unknown policy kind: only the relative drop, per 1 dimension."""
 
     name = "entropy_collapse"
+    keys = ENTROPY_KEYS
 
     def __init__(self, early_steps: int, policy: PolicyInfo, entropy_min: float, drop: float,
                  std_frac: float) -> None:
@@ -269,6 +367,7 @@ class KLSpikeRule(Rule):
     alert without any history; the median keeps an already-loud run from alerting every update."""
 
     name = "kl_spike"
+    keys = KL_KEYS[:1]
 
     def __init__(self, floor: float, factor: float, patience: int, history: int = 200) -> None:
         self.floor, self.factor, self.patience = floor, factor, patience
@@ -312,40 +411,62 @@ def target_variance(metrics: Mapping[str, Any], ev: float) -> float | None:
 
 
 class NegativeEVRule(Rule):
-    """The critic predicts worse than a constant, `patience` judged updates running. Not
-    judged: the first `warmup` updates, and updates whose value targets hardly vary (below
-    `var_frac` of the largest target variance seen), where EV is a ratio of two tiny numbers."""
+    """The critic predicts worse than a constant (EV below `floor`, a little under 0),
+    `patience` judged updates running. EV is
+    pooled over the latest updates that span at least `samples` env steps (weighted by the
+    steps each covers): an A2C update's EV comes from 40 transitions and flips sign by chance,
+    a pool of ~1,000 does not; an update that already spans `samples` is its own pool. Not
+    judged: the first `warmup` updates and the first `warmup` pools' worth of env steps, and
+    updates whose value targets hardly vary (below `var_frac` of the largest target variance
+    seen), where EV is a ratio of two tiny numbers."""
 
     name = "negative_ev"
+    keys = ("explained_variance",)
 
-    def __init__(self, patience: int, warmup: int, var_frac: float) -> None:
-        self.patience, self.warmup, self.var_frac = patience, warmup, var_frac
+    def __init__(self, patience: int, warmup: int, var_frac: float, samples: int = 1,
+                 floor: float = 0.0) -> None:
+        self.patience, self.warmup, self.var_frac, self.samples = patience, warmup, var_frac, samples
+        self.floor = floor
         self.updates = self.run = 0
         self.peak = 0.0
+        self.pool: deque[tuple[int, float]] = deque()  # (env steps covered, EV) of recent updates
+        self.last_step = 0
+
+    def pooled(self, ev: float, step: int) -> float:
+        self.pool.append((max(1, step - self.last_step), ev))
+        self.last_step = step
+        while len(self.pool) > 1 and sum(n for n, _ in self.pool) - self.pool[0][0] >= self.samples:
+            self.pool.popleft()
+        return sum(n * e for n, e in self.pool) / sum(n for n, _ in self.pool)
 
     def check(self, metrics, step):
         found = _first(metrics, ("explained_variance",))
         if found is None:
             return None
-        key, ev = found
+        key, ev_update = found
         self.updates += 1
-        var = target_variance(metrics, ev)
+        ev = self.pooled(ev_update, step)
+        var = target_variance(metrics, ev_update)
         if var is not None:
             self.peak = max(self.peak, var)
-        judged = self.updates > self.warmup and (var is None or var >= self.var_frac * self.peak)
-        self.run = self.run + 1 if judged and ev < 0.0 else 0
+        warm = self.updates > self.warmup and step >= self.warmup * self.samples
+        judged = warm and (var is None or var >= self.var_frac * self.peak)
+        self.run = self.run + 1 if judged and ev < self.floor else 0
         if self.run < self.patience:
             return None
         spread = ("value-target variance unknown" if var is None else
                   f"value-target variance {var:.4g}, {100 * var / self.peak:.3g}% of its peak")
-        return key, ev, (f"{key} = {ev:.3g} negative for {self.run} updates ({spread}): value targets "
-                         "inconsistent (normalize returns, reduce gamma/lambda, check vf_coef)")
+        steps = sum(n for n, _ in self.pool)
+        pool = "" if len(self.pool) == 1 else f" (pooled over the last {steps} env steps)"
+        return key, ev, (f"{key} = {ev:.3g}{pool} negative for {self.run} updates ({spread}): value "
+                         "targets inconsistent (normalize returns, reduce gamma/lambda, check vf_coef)")
 
 
 class ModelVsReturnRule(Rule):
     """Model error falls while the return stays flat: the model learns what does not matter."""
 
     name = "model_vs_return"
+    keys = ("model/one_step_loss", "episode/return_mean")
 
     def __init__(self, window: int, drop: float, flat: float) -> None:
         self.drop, self.flat = drop, flat
@@ -374,6 +495,7 @@ class ModelVsReturnRule(Rule):
 
 class PlanGapRule(Rule):
     name = "plan_gap"
+    keys = ("mpc/plan_value", "mpc/realized_return")
 
     def __init__(self, gap: float, patience: int) -> None:
         self.gap, self.patience = gap, patience
@@ -422,23 +544,22 @@ def build_rules(cfg: AlertsConfig, total_steps: int, policy: PolicyInfo | None =
         KLSpikeRule(kl_floor, cfg.alert_kl_spike_factor, p),
         EntropyCollapseRule(int(cfg.alert_early_frac * total_steps), policy or PolicyInfo(),
                             cfg.alert_entropy_min, cfg.alert_entropy_drop, cfg.alert_entropy_std_frac),
-        PersistentRule(
-            "clip_fraction", ("ppo/clip_fraction",),
-            lambda v: v < cfg.alert_clip_low or v > cfg.alert_clip_high,
-            lambda k, v, n: (f"{k} = {v:.3g} near {'0 (steps too timid)' if v < 0.5 else '1 (over-stepping)'}"
-                             f" for {n} updates (healthy 0.1-0.3)"), p),
+        ClipFractionRule(cfg.alert_clip_low, cfg.alert_clip_high, p, cfg.alert_clip_warmup,
+                         cfg.alert_clip_lr_frac, cfg.alert_return_flat),
         PersistentRule(
             "alpha_high", ("sac/alpha",), lambda v: v > cfg.alert_alpha_max,
-            lambda k, v, n: f"{k} = {v:.3g} above {cfg.alert_alpha_max:g} for {n} updates: noisy "
-                            "actions, no improvement", cfg.alert_alpha_patience),
-        SpikeRule("critic_spike", CRITIC_KEYS, cfg.alert_critic_spike_factor, cfg.alert_min_history),
+            lambda k, v, n: f"{k} = {v:.3g} above {cfg.alert_alpha_max:g} for {n} logged updates: "
+                            "noisy actions, no improvement (check the reward scale)",
+            cfg.alert_alpha_patience),
+        CriticSpikeRule(CRITIC_KEYS, CRITIC_Q_KEYS, cfg.alert_critic_spike_factor, cfg.alert_critic_rel,
+                        cfg.alert_min_history),
         ModelVsReturnRule(cfg.alert_window, cfg.alert_model_drop, cfg.alert_return_flat),
         PlanGapRule(cfg.alert_plan_gap, p),
         PersistentRule(
             "dreamer_kl", ("dreamer/kl",), lambda v: v < cfg.alert_dreamer_kl_min,
             lambda k, v, n: f"{k} = {v:.3g} below {cfg.alert_dreamer_kl_min:g} for {n} events: "
                             "posterior collapse", p),
-        NegativeEVRule(p, cfg.alert_ev_warmup, cfg.alert_ev_var_frac),
+        NegativeEVRule(p, cfg.alert_ev_warmup, cfg.alert_ev_var_frac, cfg.alert_ev_samples, cfg.alert_ev_floor),
     ]
 
 
@@ -456,6 +577,8 @@ class AlertsBackend:
 
     def write(self, metrics: Mapping[str, Any], step: int) -> None:
         for rule in self.rules:
+            if rule.keys is not None and not any(key in metrics for key in rule.keys):
+                continue  # nothing this rule reads: its stretch of trouble (if any) goes on
             hit = rule.check(metrics, step)
             if hit is None:
                 self._firing.discard(rule.name)
