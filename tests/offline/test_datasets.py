@@ -160,6 +160,14 @@ COLLECT_ERRORS = [
         ["random", "--env", PENDULUM, "--episodes", "1", "--out", "test/new"],
         r"dataset id 'test/new' is not of the form",
     ),
+    (  # minari refuses a one-letter namespace and '.': caught before any episode is collected
+        ["random", "--env", PENDULUM, "--episodes", "1", "--out", "t/new-v0"],
+        r"dataset id 't/new-v0' is not of the form .*a namespace of at least 2 characters",
+    ),
+    (
+        ["random", "--env", PENDULUM, "--episodes", "1", "--out", "test/new.1-v0"],
+        r"dataset id 'test/new.1-v0' is not of the form",
+    ),
     (["/nonexistent/run", "--episodes", "1", "--out", "test/new-v0"], r"is not a run directory"),
 ]
 

@@ -78,3 +78,24 @@ def test_an_offline_run_resumes_exactly(datasets, tmp_path):
     assert resumed == [
         r for r in strip(rows(whole_dir)) if not (r["time/steps"] == 60 and "eval/return_mean" in r)
     ]
+
+
+def test_a_trained_offline_run_evaluates_and_exports_without_its_dataset(datasets, tmp_path, monkeypatch):
+    import numpy as np
+
+    import rlplaybook
+    from rlplaybook.core.errors import ConfigError
+
+    spec = run.resolve("td3bc", None, sets={**QUIET, "dataset": EXPERT}, flags={"seed": 0, "total_steps": 40})
+    _, run_dir = run.train(spec, str(tmp_path / "run"), console=False)
+    obs = np.array([1.0, 0.0, 0.0], dtype=np.float32)
+    before = rlplaybook.load(run_dir).predict(obs)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "elsewhere"))  # the dataset is gone
+    assert rlplaybook.load(run_dir).predict(obs) == pytest.approx(before)  # normalisation from the checkpoint
+    assert run.evaluate_run(run_dir, episodes=1)["eval/episodes"] == 1
+    from rlplaybook.experiment.export import export_run
+
+    model = export_run(run_dir, str(tmp_path / "model.pt"))
+    assert rlplaybook.load(model).predict(obs) == pytest.approx(before)
+    with pytest.raises(ConfigError, match=r"unknown dataset 'test/pendulum-expert-v0'"):
+        run.resume(run_dir, total_steps=80, console=False)  # learning more needs the data

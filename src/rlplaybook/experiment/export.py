@@ -46,8 +46,8 @@ def load_model(path: str, env: Any = None) -> tuple[Any, Any, dict[str, Any]]:
     algo, env_id = config.pop("algo"), config.pop("env")
     if env is not None:
         bind_env(env_id, env)
-    spec = resolve(algo, env_id, sets=config)
-    agent = build_agent(spec)
+    spec = resolve(algo, env_id, sets=config, dataset_needed=False)
+    agent = build_agent(spec, dataset=False)
     _check_compatible(data, spec)
     load_agent_state(agent, data, path)
     return spec, agent, data

@@ -94,13 +94,15 @@ def resolve(
     config_file: str | None = None,
     sets: Mapping[str, Any] | None = None,
     flags: Mapping[str, Any] | None = None,
+    dataset_needed: bool = True,
 ) -> RunSpec:
     """The run's full config from its layers, validated (env id, imports, wrappers included).
 
     `env` is an id string (`CartPole-v1`, `module:EnvId`, `module:Class`) or, from Python, a
     gymnasium.Env subclass, an Env instance or a zero-argument factory (envs/sources.py: an
     importable class or factory is recorded as `module:QualName`; anything else can only be
-    rebuilt in Python, which `env_python_only` records and a warning says)."""
+    rebuilt in Python, which `env_python_only` records and a warning says). `dataset_needed`:
+    whether an offline run's dataset must be on disk (not to evaluate or export a trained run)."""
     file_data = load_yaml(config_file) if config_file else {}
     file_algo, file_env = file_data.pop("algo", None), file_data.pop("env", None)
     if algo and file_algo and algo != file_algo:
@@ -161,7 +163,7 @@ def resolve(
         trainer = replace(trainer, env_imports=imports)
     check_env_id(env, trainer.env_imports, trainer.env_python_only)
     check_vectorization(env, trainer)  # vectorization=native on an env without one: say so now
-    check_offline(cls, algo, trainer)
+    check_offline(cls, algo, trainer, dataset_needed)
     if not trainer.eval_deterministic:
         check_sampled_evaluation(cls, algo)
     parse_wrappers(trainer.env_wrappers)  # bad entries: ConfigError now, not in a worker
@@ -191,8 +193,10 @@ def _dataset_env(dataset: Any) -> str | None:
     return dataset_env_id(str(dataset))
 
 
-def check_offline(cls: type, algo: str, trainer: TrainerConfig) -> None:
-    """An offline algorithm needs a dataset and an online one refuses it (one line each)."""
+def check_offline(cls: type, algo: str, trainer: TrainerConfig, dataset_needed: bool = True) -> None:
+    """An offline algorithm needs a dataset and an online one refuses it (one line each).
+    `dataset_needed=False` (loading a trained run to evaluate or export it): the dataset's
+    name is kept but it need not be on disk, as nothing is learned from it."""
     from rlplaybook.offline import OFFLINE_ALGORITHMS
 
     if getattr(cls, "offline", False) and not trainer.dataset and not trainer.init_from:
@@ -208,7 +212,8 @@ def check_offline(cls: type, algo: str, trainer: TrainerConfig) -> None:
                           "run collects nothing (allowed: ray_workers=0)")
     from rlplaybook.offline.datasets import require_dataset
 
-    require_dataset(trainer.dataset)  # unknown: the one-line error lists what exists
+    if dataset_needed:
+        require_dataset(trainer.dataset)  # unknown: the one-line error lists what exists
 
 
 def env_wrap(spec: RunSpec, training: bool, extensions: Sequence[Any] | None = None):
@@ -260,9 +265,10 @@ def make_single_env(spec: RunSpec) -> Any:
     return make_env(spec.env, **env_options(spec.trainer))
 
 
-def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
+def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None, dataset: bool = True) -> Any:
     """Check the env's spaces suit the algorithm, then construct the agent (seeded) and
-    wrap it in the enabled extensions' agent wrappers."""
+    wrap it in the enabled extensions' agent wrappers. `dataset=False`: an offline run's
+    dataset is not read (its weights and state statistics come from a checkpoint)."""
     cls = get_algorithm(spec.algo)
     exts = build_extensions(spec) if extensions is None else extensions
     probe = make_single_env(spec)
@@ -273,7 +279,7 @@ def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None) -> Any:
         check_obs_space(probe.observation_space, spec.env)  # Text keys: name the way out
         cls.check_spaces(probe.observation_space, probe.action_space)
         data = None
-        if spec.trainer.dataset:  # checked against the env's spaces before anything is written
+        if spec.trainer.dataset and dataset:  # checked against the env's spaces before anything is written
             from rlplaybook.offline.datasets import load_transitions
 
             changing = [ext.key for ext in exts if type(ext).wrap_agent is not Extension.wrap_agent]
@@ -625,8 +631,8 @@ def load_run(run_dir: str, checkpoint: str | None = None,
         raise ConfigError(f"{run_dir!r} is not a run directory (no config.yaml)")
     if env is not None:
         bind_run_env(run_dir, env)
-    spec = resolve(config_file=config_path)
-    agent = build_agent(spec)
+    spec = resolve(config_file=config_path, dataset_needed=False)  # learning nothing: no dataset read
+    agent = build_agent(spec, dataset=False)
     path = checkpoint or latest_checkpoint(run_dir)
     ckpt = load_checkpoint(path, algo=spec.algo)
     _check_compatible(ckpt, spec)

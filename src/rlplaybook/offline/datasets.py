@@ -26,8 +26,11 @@ from gymnasium import spaces
 
 from rlplaybook.core.errors import ConfigError, unknown
 
-ID_PATTERN = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*-v\d+$")
-ID_FORM = "namespace/name-v0 (letters, digits, '_', '.', '-'; ending in -v<version>)"
+# Minari's own id grammar (minari.dataset.minari_dataset.DATASET_ID_RE), ASCII and with the
+# version required: checked before any episode is collected, so minari's write never refuses it
+ID_PATTERN = re.compile(r"^(?:[-_A-Za-z0-9][-_A-Za-z0-9/]*[-_A-Za-z0-9]/)?[-_A-Za-z0-9]+-v\d+$")
+ID_FORM = ("namespace/name-v0 (letters, digits, '_' and '-'; a namespace of at least 2 characters; "
+           "ending in -v<version>)")
 MAX_SHOWN = 30
 
 
