@@ -22,11 +22,15 @@ from rlplaybook.experiment.plots import read_metrics
 from rlplaybook.model_based.dreamer import Dreamer, DreamerConfig, SequenceReplay
 from rlplaybook.model_based.rssm import (
     RSSM,
+    CategoricalLatent,
     ConvDecoder,
     ConvEncoder,
     LatentState,
+    TwoHot,
     balanced_kl,
     gaussian_kl,
+    symexp,
+    symlog,
 )
 
 IMAGES = spaces.Box(0, 255, (32, 32, 3), np.uint8)
@@ -60,7 +64,8 @@ def test_rssm_observe_and_imagine_shapes():
     priors, posts = rssm.observe(torch.randn(T, B, 12), torch.randn(T, B, 2), torch.zeros(T, B, dtype=torch.bool))
     for state in (priors, posts):
         assert state.deter.shape == (T, B, 10) and state.stoch.shape == (T, B, 3)
-        assert state.mean.shape == state.std.shape == (T, B, 3) and (state.std >= 0.1).all()
+        mean, std = state.stats.chunk(2, -1)
+        assert mean.shape == std.shape == (T, B, 3) and (std >= 0.1).all()
     assert posts.features().shape == (T, B, 13)
     torch.testing.assert_close(priors.deter, posts.deter)  # both come from the same h_t
     start = LatentState(*(x.reshape(T * B, -1) for x in posts))
@@ -73,18 +78,18 @@ def test_rssm_observe_and_imagine_shapes():
     states, actions = rssm.imagine(lambda f: torch.tanh(f[:, :2]), start, H)
     manual = rssm.imagine_step(LatentState(*(x[2] for x in states)), actions[2], sample=False)
     torch.testing.assert_close(manual.deter, states.deter[3])
-    torch.testing.assert_close(manual.mean, states.mean[3])
+    torch.testing.assert_close(manual.stats, states.stats[3])
 
 
 def test_is_first_forgets_the_previous_state_and_action():
     torch.manual_seed(0)
     rssm = RSSM(action_dim=2, embed_dim=5, deter=6, stoch=3, hidden=8)
     embed = torch.randn(2, 5)
-    carried = LatentState(torch.randn(2, 6), torch.randn(2, 3), torch.zeros(2, 3), torch.ones(2, 3))
+    carried = LatentState(torch.randn(2, 6), torch.randn(2, 3), torch.cat([torch.zeros(2, 3), torch.ones(2, 3)], -1))
     _, reset = rssm.observe_step(carried, torch.randn(2, 2), embed, torch.ones(2), sample=False)
     _, fresh = rssm.observe_step(rssm.initial(2), torch.zeros(2, 2), embed, torch.zeros(2), sample=False)
     torch.testing.assert_close(reset.deter, fresh.deter)
-    torch.testing.assert_close(reset.mean, fresh.mean)
+    torch.testing.assert_close(reset.stats, fresh.stats)
     _, kept = rssm.observe_step(carried, torch.randn(2, 2), embed, torch.zeros(2), sample=False)
     assert not torch.allclose(kept.deter, fresh.deter)
 
@@ -95,7 +100,7 @@ def _states(seed=0, n=64, d=4, scale=1.0):
     prior = [torch.randn(n, d, generator=g) * scale, torch.rand(n, d, generator=g) + 0.5]
     post = [x.requires_grad_() for x in post]
     prior = [x.requires_grad_() for x in prior]
-    as_state = lambda m, s: LatentState(torch.zeros(n, 1), torch.zeros(n, d), m, s)  # noqa: E731
+    as_state = lambda m, s: LatentState(torch.zeros(n, 1), torch.zeros(n, d), torch.cat([m, s], -1))  # noqa: E731
     return post, prior, as_state(*post), as_state(*prior)
 
 
@@ -230,6 +235,9 @@ def test_agent_stores_each_episodes_first_frame_and_the_true_final_frame():
     ({"batch_size": "many"}, "'batch_size': value 'many' is not a int"),
     ({"sequence_length": 64, "buffer_size": 50}, "sequence_length 64 exceeds buffer_size 50"),
     ({"imagination_horizn": 5}, "did you mean 'imagination_horizon'"),
+    ({"latent": "vq"}, r"unknown value for 'latent': 'vq' \(allowed: discrete, gaussian\)"),
+    ({"latent_classes": 1}, "'latent_classes': value 1 is out of range"),
+    ({"latent_unimix": 1.0}, "'latent_unimix': value 1.0 is out of range"),
 ])
 def test_bad_config_values_are_config_errors_naming_them(sets, match):
     with pytest.raises(ConfigError, match=match):
@@ -292,6 +300,82 @@ def test_state_dict_round_trip_gives_the_same_greedy_actions():
     np.testing.assert_array_equal(agent.act(obs, True, starts), clone.act(obs, True, starts))
     np.testing.assert_array_equal(agent.replay.obs, clone.replay.obs)
     assert clone.steps == agent.steps and clone.gradient_steps == agent.gradient_steps
+
+
+# ---- DreamerV2/V3 options ------------------------------------------------------------------
+def test_categorical_latents_are_one_hot_with_straight_through_gradients_and_unimix():
+    latent = CategoricalLatent(groups=3, classes=4, unimix=0.01)
+    raw = torch.tensor([[20.0, -20.0, -20.0, -20.0] * 3], requires_grad=True)
+    stats = latent.stats(raw)
+    probs = stats.exp().view(3, 4)
+    torch.testing.assert_close(probs.sum(-1), torch.ones(3))
+    assert float(probs.detach().min()) == pytest.approx(0.01 / 4, rel=1e-3)  # no category at 0: the KL stays finite
+    torch.manual_seed(0)
+    z = latent.sample(stats, sample=True)
+    assert set(z.detach().view(3, 4).sum(-1).tolist()) == {1.0} and set(z.detach().unique().tolist()) <= {0.0, 1.0}
+    (z * torch.arange(12.0)).sum().backward()  # the straight-through gradient reaches the logits
+    assert raw.grad.abs().sum() > 0
+    mode = latent.sample(latent.stats(torch.tensor([[0.0, 3.0, 1.0, 2.0] * 3])), sample=False)
+    assert mode.view(3, 4).argmax(-1).tolist() == [1, 1, 1]
+
+
+def test_categorical_kl_is_the_sum_of_the_groups_kls():
+    latent = CategoricalLatent(groups=5, classes=6, unimix=0.01)
+    g = torch.Generator().manual_seed(0)
+    q, p = (latent.stats(torch.randn(7, 30, generator=g)) for _ in range(2))
+    expected = torch.distributions.kl_divergence(
+        torch.distributions.Categorical(logits=q.view(7, 5, 6)),
+        torch.distributions.Categorical(logits=p.view(7, 5, 6))).sum(-1)
+    torch.testing.assert_close(latent.kl(q, p), expected)
+    assert float(latent.kl(q, q).abs().max()) < 1e-6
+
+
+def test_two_hot_codes_decode_to_their_target_and_train_a_head():
+    head = TwoHot()
+    targets = torch.tensor([-5000.0, -3.3, -0.01, 0.0, 0.5, 7.0, 1e5])
+    code = head.encode(targets)
+    torch.testing.assert_close(code.sum(-1), torch.ones(7))
+    assert ((code > 0).sum(-1) <= 2).all()
+    torch.testing.assert_close(symexp((code * head.points).sum(-1)), targets, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(symexp(symlog(targets)), targets, rtol=1e-5, atol=1e-6)
+    logits = torch.zeros(7, 255, requires_grad=True)
+    optimizer = torch.optim.Adam([logits], lr=0.5)
+    for _ in range(300):
+        optimizer.zero_grad()
+        head.loss(logits, targets).mean().backward()
+        optimizer.step()
+    torch.testing.assert_close(head.predict(logits.detach()), targets, rtol=0.02, atol=0.02)
+
+
+def test_return_scale_is_the_ema_of_the_percentile_range_at_least_one():
+    agent = dreamer(return_norm=True)
+    returns = torch.linspace(0.0, 200.0, 1001)  # 5th-95th percentile range 180
+    assert agent.return_scale(returns) == pytest.approx(1.8, rel=1e-3)  # 0.01 x 180 after one step
+    assert dreamer(return_norm=True).return_scale(torch.full((10,), 3.0)) == 1.0  # no spread: floored at 1
+    for _ in range(500):
+        scale = agent.return_scale(returns)
+    assert scale == pytest.approx(180.0, rel=0.01)
+    assert agent.return_scale(torch.zeros(10)) == pytest.approx(0.99 * scale, rel=0.01)
+
+
+@pytest.mark.parametrize("sets", [{"latent": "discrete", "latent_classes": 4},
+                                  {"two_hot": True, "return_norm": True},
+                                  {"latent": "discrete", "latent_classes": 4, "two_hot": True,
+                                   "return_norm": True}])
+def test_the_v2_v3_options_train_log_and_round_trip(sets):
+    agent = dreamer(replay_in_checkpoint=True, **sets)
+    metrics = feed(agent, 10)
+    assert metrics and all(np.isfinite(v) for v in metrics[-1].values())
+    if sets.get("return_norm"):
+        assert metrics[-1]["dreamer/return_scale"] >= 1.0
+    if sets.get("latent") == "discrete":
+        assert agent.rssm.stoch_dim == 4 * 4  # stoch_size categoricals of latent_classes
+    clone = dreamer(replay_in_checkpoint=True, **sets)
+    clone.load_state_dict(agent.state_dict())
+    torch.testing.assert_close(clone.return_range, agent.return_range)
+    obs = np.random.default_rng(5).integers(0, 256, (2, 32, 32, 3), dtype=np.uint8)
+    starts = np.ones(2, dtype=bool)
+    np.testing.assert_array_equal(agent.act(obs, True, starts), clone.act(obs, True, starts))
 
 
 def test_cli_trains_resumes_and_refuses_vector_observations(tmp_path, capsys):

@@ -20,6 +20,17 @@ one gradient step on B sequences of L frames from the sequence replay:
    averaging with rate tau.
 
 Only continuous (Box) actions: the actor's gradient is the dynamics gradient of step 4.
+
+DreamerV2/V3 options (off by default; docs/dreamer.md has the measurements):
+- `latent=discrete`: z is `stoch_size` categoricals of `latent_classes` (32 x 32 in
+  DreamerV2), straight-through samples, `latent_unimix` of the uniform mixed in (rssm.py).
+- `two_hot=true`: the reward head and the critic predict a categorical over 255 bins in
+  symlog space, trained by cross-entropy against two-hot targets (rssm.TwoHot), so their
+  loss does not scale with the reward.
+- `return_norm=true`: the actor maximises G / max(1, S), S the 5th-95th percentile range of
+  the imagined returns (EMA, decay 0.99): one entropy scale fits any reward scale, and
+  small returns are not blown up.
+The slow critic of step 5 is in every variant.
 """
 
 from __future__ import annotations
@@ -27,7 +38,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -47,6 +58,7 @@ from rlplaybook.model_based.rssm import (
     ConvDecoder,
     ConvEncoder,
     LatentState,
+    TwoHot,
     balanced_kl,
     conv_layers,
     detach,
@@ -91,6 +103,16 @@ class DreamerConfig:
                                           min=0.0)
     learn_continuation: bool = param(True, "predict episode continuation c = 1 - terminated "
                                      "(off: every imagined step continues)")
+    latent: Literal["gaussian", "discrete"] = param(
+        "gaussian", "stochastic latent: diagonal Gaussian (Dreamer-V1) or stoch_size categoricals "
+        "(DreamerV2: 32 x 32)")
+    latent_classes: int = param(32, "latent=discrete: categories per categorical", min=2)
+    latent_unimix: float = param(0.01, "latent=discrete: share of the uniform mixed into each "
+                                 "categorical (DreamerV3: 1%)", min=0.0, max=0.99)
+    two_hot: bool = param(False, "reward head and critic predict symlog two-hot categoricals over 255 "
+                          "bins (DreamerV3) instead of a unit-variance Gaussian mean")
+    return_norm: bool = param(False, "actor maximises returns / max(1, 5th-95th percentile range), the "
+                              "range an EMA with decay 0.99 (DreamerV3)")
     log_every: int = param(1_000, "env steps between metric lines", min=1)
     replay_in_checkpoint: bool = param(False, "save the replay contents with checkpoints")
 
@@ -240,17 +262,20 @@ class Dreamer(AgentBase):
         self.rng = np.random.default_rng(seed)
 
         self.encoder = ConvEncoder(channels, side, c.cnn_depth)
-        self.rssm = RSSM(action_dim, self.encoder.out_dim, c.deter_size, c.stoch_size, c.hidden_size)
+        self.rssm = RSSM(action_dim, self.encoder.out_dim, c.deter_size, c.stoch_size, c.hidden_size,
+                         c.latent, c.latent_classes, c.latent_unimix)
         features = self.rssm.feature_dim
         self.decoder = ConvDecoder(features, channels, side, c.cnn_depth)
-        self.reward_head = mlp(features, c.hidden_size, 1)
+        self.two_hot = TwoHot() if c.two_hot else None
+        scalar_out = len(self.two_hot.points) if self.two_hot else 1
+        self.reward_head = mlp(features, c.hidden_size, scalar_out)
         self.continue_head = mlp(features, c.hidden_size, 1)
         self.world_model = nn.ModuleDict({"encoder": self.encoder, "rssm": self.rssm,
                                           "decoder": self.decoder, "reward": self.reward_head,
                                           "continue": self.continue_head})
         self.actor = Actor(features, c.hidden_size, action_dim, c.actor_init_std)
-        self.critic = mlp(features, c.hidden_size, 1)
-        self.critic_slow = mlp(features, c.hidden_size, 1)
+        self.critic = mlp(features, c.hidden_size, scalar_out)
+        self.critic_slow = mlp(features, c.hidden_size, scalar_out)
         self.critic_slow.load_state_dict(self.critic.state_dict())
         self.critic_slow.requires_grad_(False)
         self.model_optimizer = make_adam(self.world_model, lr=c.model_lr)
@@ -267,6 +292,7 @@ class Dreamer(AgentBase):
         self._stats: list[dict[str, torch.Tensor]] = []
         self.nan_count = 0  # optimizer steps skipped for a non-finite gradient
         self.nan_streak = 0  # training rounds in a row that skipped one
+        self.return_range = torch.zeros(2)  # EMA of the imagined returns' 5th and 95th percentiles
         # the acting filter: latent state, previous (unit) action, episode-start flags
         self._state = self.rssm.initial(n_envs)
         self._prev_action = torch.zeros(n_envs, action_dim)
@@ -367,12 +393,12 @@ class Dreamer(AgentBase):
         recon = self.decoder(feats.flatten(0, 1)).view_as(target)
         recon_loss = 0.5 * (recon - target).pow(2).sum((2, 3, 4)).mean()  # -log N(x; mean, 1) + const
         has_reward = (~is_first).float()  # an episode's first frame was reached by no action
-        reward_loss = ((0.5 * (self.reward_head(feats).squeeze(-1) - rewards).pow(2) * has_reward).sum()
+        reward_loss = ((self.scalar_loss(self.reward_head(feats), rewards) * has_reward).sum()
                        / has_reward.sum().clamp(min=1.0))
         continue_loss = (F.binary_cross_entropy_with_logits(self.continue_head(feats).squeeze(-1),
                                                             continues)
                          if c.learn_continuation else torch.zeros(()))
-        kl_loss, kl = balanced_kl(posteriors, priors, c.kl_balance, c.free_bits)
+        kl_loss, kl = balanced_kl(posteriors, priors, c.kl_balance, c.free_bits, self.rssm.latent)
         model_loss = recon_loss + reward_loss + continue_loss + c.kl_scale * kl_loss
         self.step(self.model_optimizer, model_loss, c.model_grad_clip)
 
@@ -381,28 +407,28 @@ class Dreamer(AgentBase):
             states, _ = self.rssm.imagine(lambda f: self.actor.sample(self.actor(f)),
                                           detach(flatten(posteriors)), c.imagination_horizon)
             imagined = states.features()  # [H + 1, N, F]
-            imagined_rewards = self.reward_head(imagined[1:]).squeeze(-1)
+            imagined_rewards = self.scalar(self.reward_head(imagined[1:]))
             if c.learn_continuation:
                 discounts = c.gamma * torch.sigmoid(self.continue_head(imagined[1:]).squeeze(-1))
             else:
                 discounts = torch.full_like(imagined_rewards, c.gamma)
-            values = self.critic_slow(imagined[1:]).squeeze(-1)
+            values = self.scalar(self.critic_slow(imagined[1:]))
             returns = lambda_returns(imagined_rewards, values, discounts, c.return_lambda)
+        scale = self.return_scale(returns.detach()) if c.return_norm else 1.0
         # w_k = prod_{j<k} d_j: the chance the imagined episode is still running at step k
         weights = torch.cumprod(torch.cat([torch.ones_like(discounts[:1]), discounts[:-1]]), 0).detach()
 
         # 4. actor: dynamics backprop of the weighted returns, plus the entropy bonus
         entropy = self.actor(imagined[:-1].detach()).entropy().sum(-1)
-        actor_loss = -(weights * returns).mean() - c.ent_coef * entropy.mean()
+        actor_loss = -(weights * returns).mean() / scale - c.ent_coef * entropy.mean()
         self.step(self.actor_optimizer, actor_loss, c.actor_critic_grad_clip)
 
         # 5. critic regresses the (stopped) lambda-returns; the slow copy trails it
-        predicted = self.critic(imagined[:-1].detach()).squeeze(-1)
-        critic_loss = 0.5 * (weights * (predicted - returns.detach()).pow(2)).mean()
+        critic_loss = (weights * self.scalar_loss(self.critic(imagined[:-1].detach()), returns)).mean()
         self.step(self.critic_optimizer, critic_loss, c.actor_critic_grad_clip)
         polyak_update(self.critic_optimizer.flat, self.critic_slow_params, c.critic_tau)
 
-        return {
+        stats = {
             "dreamer/kl": kl.mean(),
             "dreamer/kl_loss": kl_loss.detach(),
             "model/reconstruction_loss": recon_loss.detach(),
@@ -414,6 +440,26 @@ class Dreamer(AgentBase):
             "dreamer/imagined_return": returns.detach()[0].mean(),
             "dreamer/imagined_reward": imagined_rewards.detach().mean(),
         }
+        if c.return_norm:
+            stats["dreamer/return_scale"] = torch.as_tensor(float(scale))
+        return stats
+
+    def scalar(self, out: torch.Tensor) -> torch.Tensor:
+        """A reward or value head's output -> its scalar prediction [...]."""
+        return self.two_hot.predict(out) if self.two_hot else out.squeeze(-1)
+
+    def scalar_loss(self, out: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Per-element loss of a reward or value head against (stopped) targets: the two-hot
+        cross-entropy, or -log N(target; mean, 1) up to a constant."""
+        if self.two_hot:
+            return self.two_hot.loss(out, target)
+        return 0.5 * (out.squeeze(-1) - target.detach()).pow(2)
+
+    def return_scale(self, returns: torch.Tensor, decay: float = 0.99) -> float:
+        """max(1, S), S the EMA of the returns' 95th minus 5th percentile."""
+        percentiles = torch.quantile(returns.flatten(), torch.tensor([0.05, 0.95]))
+        self.return_range = decay * self.return_range + (1.0 - decay) * percentiles
+        return max(1.0, float(self.return_range[1] - self.return_range[0]))
 
     def step(self, optimizer, loss: torch.Tensor, clip: float) -> None:
         if not optimizer.step_if_finite(loss, clip):
@@ -448,6 +494,7 @@ class Dreamer(AgentBase):
             "pretrained": self._pretrained,
             "next_log": self.next_log,
             "nan_count": self.nan_count,
+            "return_range": self.return_range.clone(),
             "replay": self.replay.state_dict(self.config.replay_in_checkpoint),
         })
         return state
@@ -460,6 +507,8 @@ class Dreamer(AgentBase):
         self.pending_steps, self.next_log = int(state["pending_steps"]), int(state["next_log"])
         self._pretrained = bool(state["pretrained"])
         self.nan_count = int(state.get("nan_count", 0))
+        if "return_range" in state:
+            self.return_range = torch.as_tensor(state["return_range"], dtype=torch.float32).clone()
         self.replay.load_state_dict(state["replay"])
         # a resumed run restarts its envs: every stream opens a new episode
         self._opening = np.ones(self.n_envs, dtype=bool)

@@ -20,12 +20,20 @@ at `free_bits` nats per step so the posterior is not pressed onto the prior (col
 
 alpha > 1/2 trains the prior towards the posterior faster than the posterior is regularised
 towards the prior. Tensors are time-major: [T, B, ...].
+
+`latent="discrete"` (DreamerV2, Hafner et al. 2021): z is `stoch` one-hot vectors of
+`classes` categories each (32 x 32 in the paper), sampled with straight-through gradients
+(z = onehot + p - sg(p)) from probabilities mixed with `unimix` of the uniform (DreamerV3's
+1%: no category's probability reaches 0, so the KL stays finite); the KL is the sum of the
+per-group categorical KLs. A state keeps its distribution's parameters in `stats`: [mean,
+std] for the Gaussian, the (mixed) log-probabilities for the categorical.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 from torch import nn
 from torch.distributions import Normal, kl_divergence
@@ -36,15 +44,69 @@ IMAGE_BASE = 4  # the conv stack halves the side down to 4 x 4
 
 
 class LatentState(NamedTuple):
-    """s = (h, z); `mean`/`std` are the distribution z was drawn from."""
+    """s = (h, z); `stats` parameterise the distribution z was drawn from (GaussianLatent:
+    [mean, std]; CategoricalLatent: log-probabilities)."""
 
     deter: torch.Tensor  # h [..., deter]
-    stoch: torch.Tensor  # z [..., stoch]
-    mean: torch.Tensor
-    std: torch.Tensor
+    stoch: torch.Tensor  # z [..., stoch features]
+    stats: torch.Tensor
 
     def features(self) -> torch.Tensor:
         return torch.cat([self.deter, self.stoch], -1)
+
+
+class GaussianLatent:
+    """z ~ N(mean, std), std = softplus(raw) + MIN_STD; reparameterised samples."""
+
+    def __init__(self, size: int) -> None:
+        self.size, self.raw_dim, self.feature_dim = size, 2 * size, size
+
+    def initial(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+        zeros = torch.zeros(batch, self.size)
+        return zeros, torch.cat([zeros, torch.ones_like(zeros)], -1)
+
+    def stats(self, raw: torch.Tensor) -> torch.Tensor:
+        mean, std = gaussian(raw)
+        return torch.cat([mean, std], -1)
+
+    def sample(self, stats: torch.Tensor, sample: bool) -> torch.Tensor:
+        mean, std = stats.chunk(2, -1)
+        return mean + std * torch.randn_like(std) if sample else mean
+
+    def kl(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        return gaussian_kl(*q.chunk(2, -1), *p.chunk(2, -1))
+
+
+class CategoricalLatent:
+    """z = `groups` one-hot vectors of `classes`; straight-through samples, `unimix` of the
+    uniform mixed into every group's probabilities."""
+
+    def __init__(self, groups: int, classes: int, unimix: float) -> None:
+        self.groups, self.classes, self.unimix = groups, classes, unimix
+        self.raw_dim = self.feature_dim = groups * classes
+
+    def initial(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+        uniform = torch.full((batch, self.raw_dim), -float(np.log(self.classes)))
+        return torch.zeros(batch, self.raw_dim), uniform
+
+    def stats(self, raw: torch.Tensor) -> torch.Tensor:
+        probs = torch.softmax(raw.unflatten(-1, (self.groups, self.classes)), -1)
+        probs = (1.0 - self.unimix) * probs + self.unimix / self.classes
+        return probs.log().flatten(-2)
+
+    def sample(self, stats: torch.Tensor, sample: bool) -> torch.Tensor:
+        log_probs = stats.unflatten(-1, (self.groups, self.classes))
+        probs = log_probs.exp()
+        if sample:
+            index = torch.multinomial(probs.reshape(-1, self.classes), 1).view(probs.shape[:-1])
+        else:
+            index = probs.argmax(-1)
+        one_hot = F.one_hot(index, self.classes).to(probs.dtype)
+        return (one_hot + probs - probs.detach()).flatten(-2)  # straight-through gradient
+
+    def kl(self, q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+        """Sum over groups of KL(q_g || p_g) from log-probabilities."""
+        return (q.exp() * (q - p)).sum(-1)
 
 
 def conv_layers(side: int) -> int:
@@ -115,40 +177,42 @@ def gaussian(raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 class RSSM(nn.Module):
-    def __init__(self, action_dim: int, embed_dim: int, deter: int, stoch: int, hidden: int) -> None:
+    def __init__(self, action_dim: int, embed_dim: int, deter: int, stoch: int, hidden: int,
+                 latent: str = "gaussian", classes: int = 32, unimix: float = 0.01) -> None:
         super().__init__()
-        self.deter_dim, self.stoch_dim = deter, stoch
-        self.input = nn.Sequential(nn.Linear(stoch + action_dim, hidden), nn.ELU())
+        self.latent: GaussianLatent | CategoricalLatent = (
+            GaussianLatent(stoch) if latent == "gaussian" else CategoricalLatent(stoch, classes, unimix))
+        self.deter_dim, self.stoch_dim = deter, self.latent.feature_dim
+        self.input = nn.Sequential(nn.Linear(self.stoch_dim + action_dim, hidden), nn.ELU())
         self.gru = nn.GRUCell(hidden, deter)
-        self.prior_net = nn.Sequential(nn.Linear(deter, hidden), nn.ELU(), nn.Linear(hidden, 2 * stoch))
+        raw = self.latent.raw_dim
+        self.prior_net = nn.Sequential(nn.Linear(deter, hidden), nn.ELU(), nn.Linear(hidden, raw))
         self.posterior_net = nn.Sequential(
-            nn.Linear(deter + embed_dim, hidden), nn.ELU(), nn.Linear(hidden, 2 * stoch))
+            nn.Linear(deter + embed_dim, hidden), nn.ELU(), nn.Linear(hidden, raw))
 
     @property
     def feature_dim(self) -> int:
         return self.deter_dim + self.stoch_dim
 
     def initial(self, batch: int) -> LatentState:
-        zeros = torch.zeros(batch, self.stoch_dim)
-        return LatentState(torch.zeros(batch, self.deter_dim), zeros, zeros, torch.ones_like(zeros))
+        stoch, stats = self.latent.initial(batch)
+        return LatentState(torch.zeros(batch, self.deter_dim), stoch, stats)
 
     def imagine_step(self, state: LatentState, action: torch.Tensor, sample: bool = True) -> LatentState:
         """Prior step: h' = GRU(h, [z, a]), z' ~ p(z' | h')."""
         deter = self.gru(self.input(torch.cat([state.stoch, action], -1)), state.deter)
-        mean, std = gaussian(self.prior_net(deter))
-        stoch = mean + std * torch.randn_like(std) if sample else mean
-        return LatentState(deter, stoch, mean, std)
+        stats = self.latent.stats(self.prior_net(deter))
+        return LatentState(deter, self.latent.sample(stats, sample), stats)
 
     def observe_step(self, state: LatentState, action: torch.Tensor, embed: torch.Tensor,
                      is_first: torch.Tensor, sample: bool = True) -> tuple[LatentState, LatentState]:
         """Filter one step -> (prior, posterior). Where `is_first` the episode began at this
         frame: the previous state and action belong to another episode and are zeroed."""
         keep = (1.0 - is_first.float()).unsqueeze(-1)
-        state = LatentState(state.deter * keep, state.stoch * keep, state.mean, state.std)
+        state = LatentState(state.deter * keep, state.stoch * keep, state.stats)
         prior = self.imagine_step(state, action * keep, sample)
-        mean, std = gaussian(self.posterior_net(torch.cat([prior.deter, embed], -1)))
-        stoch = mean + std * torch.randn_like(std) if sample else mean
-        return prior, LatentState(prior.deter, stoch, mean, std)
+        stats = self.latent.stats(self.posterior_net(torch.cat([prior.deter, embed], -1)))
+        return prior, LatentState(prior.deter, self.latent.sample(stats, sample), stats)
 
     def observe(self, embeds: torch.Tensor, actions: torch.Tensor, is_first: torch.Tensor,
                 state: LatentState | None = None) -> tuple[LatentState, LatentState]:
@@ -175,6 +239,45 @@ class RSSM(nn.Module):
         return stack(states), torch.stack(actions)
 
 
+# ---- symlog and two-hot (DreamerV3, Hafner et al. 2023) ------------------------------------
+def symlog(x: torch.Tensor) -> torch.Tensor:
+    return torch.sign(x) * torch.log1p(x.abs())
+
+
+def symexp(x: torch.Tensor) -> torch.Tensor:
+    return torch.sign(x) * torch.expm1(x.abs())
+
+
+class TwoHot:
+    """A scalar head as a categorical over `bins` fixed points evenly spaced in symlog space
+    ([-20, 20]: |x| up to ~5e8): the prediction is symexp(E[bin]), the loss the cross-entropy
+    against the two-hot code of symlog(target), which puts weight on the two neighbouring
+    bins in proportion to closeness. Large and small returns train the head alike, whatever
+    the reward scale."""
+
+    def __init__(self, bins: int = 255, low: float = -20.0, high: float = 20.0) -> None:
+        self.points = torch.linspace(low, high, bins)
+
+    def predict(self, logits: torch.Tensor) -> torch.Tensor:
+        return symexp((torch.softmax(logits, -1) * self.points).sum(-1))
+
+    def encode(self, target: torch.Tensor) -> torch.Tensor:
+        """target [...] -> two-hot weights [..., bins] of symlog(target)."""
+        y = symlog(target).clamp(float(self.points[0]), float(self.points[-1]))
+        upper = torch.searchsorted(self.points, y.contiguous()).clamp(1, len(self.points) - 1)
+        lower = upper - 1
+        span = self.points[upper] - self.points[lower]
+        w_upper = ((y - self.points[lower]) / span).clamp(0.0, 1.0)
+        code = torch.zeros(*y.shape, len(self.points))
+        code.scatter_(-1, lower.unsqueeze(-1), (1.0 - w_upper).unsqueeze(-1))
+        code.scatter_add_(-1, upper.unsqueeze(-1), w_upper.unsqueeze(-1))
+        return code
+
+    def loss(self, logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Cross-entropy per element, [...]."""
+        return -(self.encode(target.detach()) * torch.log_softmax(logits, -1)).sum(-1)
+
+
 def stack(states: list[LatentState]) -> LatentState:
     return LatentState(*(torch.stack(parts) for parts in zip(*states)))
 
@@ -193,14 +296,16 @@ def gaussian_kl(post_mean, post_std, prior_mean, prior_std) -> torch.Tensor:
     return kl_divergence(Normal(post_mean, post_std), Normal(prior_mean, prior_std)).sum(-1)
 
 
-def balanced_kl(posterior: LatentState, prior: LatentState, balance: float,
-                free_bits: float) -> tuple[torch.Tensor, torch.Tensor]:
+def balanced_kl(posterior: LatentState, prior: LatentState, balance: float, free_bits: float,
+                latent: GaussianLatent | CategoricalLatent | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
     """-> (loss, raw KL(q || p) per step). The loss follows the module docstring: weight
     `balance` on the term that moves only the prior, 1 - balance on the one that moves only
     the posterior, each clamped below at `free_bits` nats (no gradient under the floor)."""
-    q_mean, q_std, p_mean, p_std = posterior.mean, posterior.std, prior.mean, prior.std
-    train_prior = gaussian_kl(q_mean.detach(), q_std.detach(), p_mean, p_std)
-    train_posterior = gaussian_kl(q_mean, q_std, p_mean.detach(), p_std.detach())
+    latent = latent or GaussianLatent(posterior.stoch.shape[-1])
+    q, p = posterior.stats, prior.stats
+    train_prior = latent.kl(q.detach(), p)
+    train_posterior = latent.kl(q, p.detach())
     loss = (balance * train_prior.clamp(min=free_bits)
             + (1.0 - balance) * train_posterior.clamp(min=free_bits))
     return loss.mean(), train_prior.detach()

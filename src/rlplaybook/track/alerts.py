@@ -559,7 +559,8 @@ def build_rules(cfg: AlertsConfig, total_steps: int, policy: PolicyInfo | None =
             "dreamer_kl", ("dreamer/kl",), lambda v: v < cfg.alert_dreamer_kl_min,
             lambda k, v, n: f"{k} = {v:.3g} below {cfg.alert_dreamer_kl_min:g} for {n} events: "
                             "posterior collapse", p),
-        NegativeEVRule(p, cfg.alert_ev_warmup, cfg.alert_ev_var_frac, cfg.alert_ev_samples, cfg.alert_ev_floor),
+        NegativeEVRule(p, cfg.alert_ev_warmup, cfg.alert_ev_var_frac, cfg.alert_ev_samples,
+                       cfg.alert_ev_floor),
     ]
 
 
