@@ -75,6 +75,8 @@ def run_one(algo: str, env: str, fields: dict, seed: int = 0) -> dict:
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix=f"alerts-{algo}-") as root:
         summary, run_dir = run.train(spec, f"{root}/run", console=False)
+        if "stop_reason" in summary:  # a stopped run (SIGTERM, a NaN streak) is not a result
+            raise RuntimeError(f"{algo} {env} stopped early: {summary['stop_reason']}")
         alerts_file = Path(run_dir) / "alerts.jsonl"
         first = [json.loads(line) for line in alerts_file.open()] if alerts_file.exists() else []
     return {"algo": algo, "env": env, "fields": {k: v for k, v in fields.items() if k != "env_wrappers"},

@@ -43,6 +43,8 @@ def run_one(variant: str, seed: int) -> dict:
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="dreamer-variants-") as root:
         summary, run_dir = run.train(spec, f"{root}/run", console=False)
+        if "stop_reason" in summary:  # a stopped run (SIGTERM, a NaN streak) is not a result
+            raise RuntimeError(f"{variant} seed {seed} stopped early: {summary['stop_reason']}")
         rows = read_metrics(run_dir)
     curve = [[r["time/steps"], round(r["eval/return_mean"], 2)] for r in rows if "eval/return_mean" in r]
     return {"variant": variant, "seed": seed, "final": round(summary["eval/return_mean"], 2),

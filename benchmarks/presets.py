@@ -78,6 +78,8 @@ def run_one(algo: str, env: str, seed: int, sets: dict | None = None, label: str
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix=f"presets-{algo}-") as root:
         summary, run_dir = run.train(spec, f"{root}/run", console=False)
+        if "stop_reason" in summary:  # a stopped run (SIGTERM, a NaN streak) is not a result
+            raise RuntimeError(f"{algo} {env} seed {seed} stopped early: {summary['stop_reason']}")
         rows = [json.loads(line) for line in open(f"{run_dir}/metrics.jsonl")]
     curve = [[r["time/steps"], round(r["eval/return_mean"], 2)] for r in rows if "eval/return_mean" in r]
     return {"algo": algo, "env": env, "variant": label, "sets": sets or {}, "seed": seed,
