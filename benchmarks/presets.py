@@ -155,11 +155,11 @@ def main() -> None:
     jobs = [(algo, env, seed, sets, label) for algo, env in presets for seed in args.seeds]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         futures = [pool.submit(run_one, *job) for job in jobs]
-        new = []
         for job, future in zip(jobs, futures):
-            new.append(future.result())
-            print(f"{job[:3]} {label}: final {new[-1]['final']}, {new[-1]['wall_s']} s", flush=True)
-    print(markdown(save_results(new)))
+            result = future.result()
+            save_results([result])  # each run as it ends: an interrupted sweep keeps what finished
+            print(f"{job[:3]} {label}: final {result['final']}, {result['wall_s']} s", flush=True)
+    print(markdown(load_results()))
 
 
 if __name__ == "__main__":

@@ -1,5 +1,7 @@
-# RL-Zoo's DQN Acrobot-v1 settings (rl-baselines3-zoo hyperparams/dqn.yml) in our names, with
-# a 64x64 network instead of 256x256 (as for CartPole: cheaper per gradient step on a CPU).
+# RL-Zoo's DQN Acrobot-v1 settings (rl-baselines3-zoo hyperparams/dqn.yml) in our names, its
+# 256x256 network included: a 64x64 one (2.5x cheaper per gradient step here) ended below
+# RL-Zoo's -76.6 on all of seeds 0-4 (median -93.1), 256x256 on 3 of 5 (median -75.1;
+# docs/robustness.md).
 # SB3's gradient_steps -1 is one gradient step per env step: 4 per round of 4 env steps, so
 # its target copy every 250 env steps is every 250 of our gradient steps.
 total_steps: 100000
@@ -14,5 +16,5 @@ gradient_steps: 4
 exploration_fraction: 0.12
 epsilon_start: 1.0
 epsilon_end: 0.1
-hidden_sizes: [64, 64]
+hidden_sizes: [256, 256]
 eval_every: 10000
