@@ -173,10 +173,14 @@ def test_policy_info_of_spaces():
 # ---- the other persistent and spike rules --------------------------------------------------
 
 def test_clip_fraction_near_zero_or_one_for_several_updates():
-    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=13)) == ["clip_fraction"]
-    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=3), alert_clip_warmup=0) == ["clip_fraction"]
+    # updates of 100 steps each, judged one by one (alert_clip_samples=1; pooling: below)
+    one = {"alert_clip_samples": 1}
+    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=13), **one) == ["clip_fraction"]
+    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=3), alert_clip_warmup=0, **one) == ["clip_fraction"]
     assert rules_fired(steady("ppo/clip_fraction", 0.97, n=3)) == ["clip_fraction"]  # near 1: from the start
-    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=2), alert_clip_warmup=0) == []  # not yet "several"
+    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=2), alert_clip_warmup=0, **one) == []  # not yet "several"
+    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=13)) == []  # pooled: 1,024 steps not yet seen
+    assert rules_fired(steady("ppo/clip_fraction", 0.0, n=14)) == ["clip_fraction"]
     assert rules_fired(steady("ppo/clip_fraction", 0.15, n=20)) == []
 
 
@@ -355,12 +359,27 @@ def test_one_alert_per_stretch_of_trouble_and_rearm():
 def test_a_flickering_signal_is_one_stretch_of_trouble():
     # clip fraction at 0 with a one-update blip every fourth update (PPO MountainCar-v0 with
     # RL-Zoo's settings): re-arming after one quiet event alerted 60+ times in one run
+    # (each update judged on its own, alert_clip_samples=1, as these updates span 256 steps)
     flicker = [(i * 256, {"ppo/clip_fraction": 0.01 if i % 4 == 3 else 0.0}) for i in range(400)]
-    assert [a.step for a in feed(flicker)[0].alerts] == [14 * 256]  # after the 10-update warm-up
+    assert [a.step for a in feed(flicker, alert_clip_samples=1)[0].alerts] == [14 * 256]  # after the warm-up
     # it ends once the clip fraction has been healthy for `patience` updates running
     healthy = [(400 * 256 + i * 256, {"ppo/clip_fraction": 0.2}) for i in range(3)]
     again = [(403 * 256 + i * 256, {"ppo/clip_fraction": 0.0}) for i in range(3)]
-    assert [a.step for a in feed(flicker + healthy + again)[0].alerts] == [14 * 256, 405 * 256]
+    fired = feed(flicker + healthy + again, alert_clip_samples=1)[0].alerts
+    assert [a.step for a in fired] == [14 * 256, 405 * 256]
+
+
+def test_the_clip_fraction_of_tiny_updates_is_judged_pooled():
+    # RL-Zoo's PPO MountainCarContinuous-v0: 8-step rollouts, so each update's clip fraction is
+    # a multiple of 1/8, 0 on about half the updates of a healthy run (which ends at 92)
+    rng = np.random.default_rng(0)
+    healthy = [(8 * (i + 1), {"ppo/clip_fraction": 0.125 * float(rng.random() < 0.6)}) for i in range(600)]
+    assert feed(healthy, alert_clip_samples=1)[0].alerts  # judged update by update: cries wolf
+    assert not feed(healthy)[0].alerts  # pooled over 1,024 steps (~0.07): healthy
+    timid = [(8 * (i + 1), {"ppo/clip_fraction": 0.0}) for i in range(600)]
+    alerts = feed(timid)[0].alerts
+    assert [a.rule for a in alerts] == ["clip_fraction"]
+    assert "pooled over the last 1024 env steps" in alerts[0].message
 
 
 def test_an_event_without_the_rules_keys_does_not_rearm_it():

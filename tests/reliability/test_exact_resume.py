@@ -17,12 +17,15 @@ CASES = {
                                         "hidden_sizes=64,64"]),
     "sac": ("Pendulum-v1", 1_200, 150, ["learning_starts=150", "log_every=100", "batch_size=64",
                                         "buffer_size=5000", "hidden_sizes=64,64"]),
+    # gSDE's exploration matrix lives in the policy's extra state, drawn every 8 steps
+    "ppo-sde": ("Pendulum-v1", 3_000, 400, ["use_sde=true", "sde_sample_freq=8", "n_steps=32",
+                                            "n_epochs=2", "n_envs=4", "batch_size=64"]),
 }
 
 
-def train_args(algo, run_dir):
-    env, steps, every, sets = CASES[algo]
-    args = ["train", algo, "--env", env, "--seed", "5", "--steps", str(steps), "--run-dir", str(run_dir),
+def train_args(case, run_dir):
+    env, steps, every, sets = CASES[case]
+    args = ["train", case.split("-")[0], "--env", env, "--seed", "5", "--steps", str(steps), "--run-dir", str(run_dir),
             "--set", f"checkpoint_every={every}", "--set", "keep_checkpoints=2",
             "--set", "tensorboard=false", "--set", "progress=off", "--set", "eval_episodes=2"]
     for s in sets:

@@ -44,6 +44,11 @@ class OnPolicyConfig:
     recurrent: bool = param(False, "GRU memory after the trunk (partially observable tasks)")
     squash: bool = param(False, "tanh-squash Box actions into bounds (else clip)")
     log_std_init: float = param(0.0, "initial log-std of Gaussian policies")
+    use_sde: bool = param(False, "gSDE exploration of Box actions: noise phi(s)^T W, W drawn "
+                                 "every sde_sample_freq steps (Raffin et al. 2022)")
+    sde_sample_freq: int = param(-1, "env steps between gSDE draws of W (-1: one per rollout)", min=-1)
+    ortho_init: bool = param(True, "orthogonal init with gains sqrt(2) / 0.01 / 1 (false: "
+                                   "PyTorch's default init)")
     normalize_obs: bool = param(False, "running mean/std observation normalization")
     normalize_reward: bool = param(False, "scale rewards by the std of the discounted return")
     clip_obs: float = param(10.0, "clip normalized observations to +-this", min=0.0, min_exclusive=True)
@@ -62,13 +67,14 @@ class OnPolicyAgent(AgentBase):
                  total_steps: int = 1) -> None:
         if config.normalize_obs and isinstance(obs_space, spaces.Dict):
             raise ConfigError("normalize_obs=true supports Box observations, not Dict ones")
+        self.check_sde(config, action_space)
         self.config, self.obs_space, self.action_space = config, obs_space, action_space
         self.n_envs, self.total_steps = n_envs, max(1, total_steps)
         self.rng = np.random.default_rng(seed)
         self.net = ActorCritic(
             obs_space, action_space, config.hidden_sizes, config.activation,
             shared=config.shared_network, recurrent=config.recurrent, squash=config.squash,
-            log_std_init=config.log_std_init,
+            log_std_init=config.log_std_init, sde=config.use_sde, ortho_init=config.ortho_init,
         )
         self.optimizer = self.make_optimizer()
         # invalid-action masks come from a Dict observation's "action_mask" key or from
@@ -92,6 +98,19 @@ class OnPolicyAgent(AgentBase):
         self._last_next_obs: Any = None
         # training acts use this copy of `net` when set (set_behaviour_policy)
         self.behaviour_net: ActorCritic | None = None
+
+    def check_sde(self, config, action_space) -> None:
+        if not config.use_sde:
+            return
+        if not isinstance(action_space, spaces.Box):
+            raise ConfigError(f"use_sde=true explores Box actions; this env's are {action_space}")
+        if config.squash:
+            raise ConfigError("use_sde=true needs squash=false (gSDE's actions are clipped to the Box)")
+        if config.sde_sample_freq == 0:
+            raise ConfigError("sde_sample_freq=0 is not allowed (allowed: -1, one draw per rollout, "
+                              "or a number of env steps >= 1)")
+        if not self.uses_rollout_buffer:
+            raise ConfigError(f"use_sde=true is for ppo and a2c, not {self.name} (allowed: ppo, a2c)")
 
     @classmethod
     def check_spaces(cls, obs_space, action_space) -> None:
@@ -154,13 +173,23 @@ class OnPolicyAgent(AgentBase):
             return self._evaluation_act(obs, episode_starts, rng=None)
         obs_in = self.normalize(obs, update=True)
         mask = self.action_mask(obs, from_info=True)
+        net = self.net if self.behaviour_net is None else self.behaviour_net
+        if self.config.use_sde:
+            self.renew_exploration_noise(net)
         if not self.recurrent:
-            net = self.net if self.behaviour_net is None else self.behaviour_net
             result = net.act(obs_in, mask, False)
         else:
             result = self.net.act(obs_in, mask, False, self._state, self._starts)
         self._pending = (obs_in, result, mask)
         return self.net.env_action(result.actions)
+
+    def renew_exploration_noise(self, net: ActorCritic) -> None:
+        """gSDE: a new draw of the exploration matrix as a rollout begins and, with
+        sde_sample_freq=k, every k steps into it (the buffer's position is the clock, so Ray
+        runners and a run resumed mid-rollout keep the same rhythm)."""
+        pos, freq = self.buffer.pos, self.config.sde_sample_freq
+        if pos == 0 or (freq > 0 and pos % freq == 0):
+            net.action_head.resample_noise(self.n_envs, net.act_rng)
 
     def act_sampled(self, obs, rng: np.random.Generator, episode_starts=None) -> np.ndarray:
         """Evaluation acts drawn from pi(a|s) with the caller's generator (eval_deterministic=

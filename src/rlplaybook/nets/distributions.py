@@ -20,6 +20,7 @@ LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 LOG_2 = math.log(2.0)
 # atanh is evaluated on actions clamped this far inside the bounds (float32-representable)
 TANH_CLAMP = 1.0 - 1e-6
+SDE_VARIANCE_EPS = 1e-6  # gSDE: keeps the log-std finite where every feature is 0
 
 
 class Categorical:
@@ -130,6 +131,30 @@ class DiagGaussian:
 
     def mode(self) -> torch.Tensor:
         return self.mean
+
+
+class StateDependentGaussian(DiagGaussian):
+    """gSDE (Raffin et al. 2022): a = mu(s) + phi(s)^T W with W ~ N(0, sigma^2) entry-wise and
+    held for many steps, so exploration is a smooth function of the state between resamples
+    rather than white noise the dynamics average away. For one step the action is Gaussian
+    with variance sum_j phi_j(s)^2 sigma_jk^2: log_prob and entropy are DiagGaussian's with
+    that per-state std. phi is detached (the features are trained by the mean, not the noise).
+
+    `noise` is W's standard-normal draw [n, features, actions] (the std is applied here, so a
+    draw outlives an update of sigma); a batch of any other size than n samples fresh
+    per-step noise of the same variance (sampled evaluation on another number of envs)."""
+
+    def __init__(self, mean: torch.Tensor, features: torch.Tensor, log_std: torch.Tensor,
+                 noise: torch.Tensor | None):
+        self.features, self.std_matrix, self.noise = features.detach(), log_std.exp(), noise
+        variance = (self.features * self.features) @ (self.std_matrix * self.std_matrix)
+        super().__init__(mean, 0.5 * torch.log(variance + SDE_VARIANCE_EPS))
+
+    def rsample(self, generator: torch.Generator | None = None) -> torch.Tensor:
+        if generator is not None or self.noise is None or len(self.noise) != len(self.mean):
+            return super().rsample(generator)
+        weights = self.noise * self.std_matrix
+        return self.mean + torch.bmm(self.features.unsqueeze(1), weights).squeeze(1)
 
 
 def log_one_minus_tanh_sq(u: torch.Tensor) -> torch.Tensor:

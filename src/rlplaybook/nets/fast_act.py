@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from rlplaybook.nets.distributions import LOG_SQRT_2PI, MASKED_LOGIT
-from rlplaybook.nets.heads import CategoricalHead, GaussianHead
+from rlplaybook.nets.heads import CategoricalHead, GaussianHead, StateDependentGaussianHead
 from rlplaybook.nets.mlp import MLP
 
 FAST_ACTIVATIONS = ("tanh", "relu")
@@ -44,6 +44,8 @@ def plain_mlp_unsupported(model, activations: tuple[str, ...]) -> str | None:
         if trunk.activation not in activations:
             return f"activation={trunk.activation} (supported: {', '.join(activations)})"
     head = model.action_head
+    if isinstance(head, StateDependentGaussianHead):
+        return "gSDE head (use_sde=true)"
     if isinstance(head, GaussianHead) and head.squash:
         return "tanh-squashed Gaussian head (squash=true)"
     if not isinstance(head, (CategoricalHead, GaussianHead)):

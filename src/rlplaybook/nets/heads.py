@@ -23,6 +23,7 @@ from rlplaybook.nets.distributions import (
     DiagGaussian,
     MultiCategorical,
     SquashedGaussian,
+    StateDependentGaussian,
 )
 from rlplaybook.nets.mlp import POLICY_GAIN, orthogonal_init
 
@@ -146,20 +147,53 @@ class GaussianHead(nn.Module):
         return actions if self.squash else np.clip(actions, self.low, self.high)
 
 
+class StateDependentGaussianHead(GaussianHead):
+    """gSDE's head (Raffin et al. 2022): the mean as GaussianHead's, a log-std per (feature,
+    action) pair, and the exploration matrix's draw, which the agent renews with
+    `resample_noise` (every `sde_sample_freq` steps or once a rollout). The draw travels in
+    the state dict's extra state, so a resumed run explores with the same matrix."""
+
+    def __init__(self, in_dim: int, space: spaces.Box, gain: float = POLICY_GAIN,
+                 log_std_init: float = 0.0):
+        super().__init__(in_dim, space, gain, False, log_std_init)
+        self.log_std = nn.Parameter(torch.full((in_dim, space.shape[0]), float(log_std_init)))
+        self.noise: torch.Tensor | None = None
+
+    def resample_noise(self, n: int, rng: np.random.Generator) -> None:
+        shape = (n, *self.log_std.shape)
+        self.noise = torch.from_numpy(rng.standard_normal(shape, dtype=np.float32))
+
+    def forward(self, features: torch.Tensor, mask: torch.Tensor | None = None):
+        if mask is not None:
+            raise ValueError("action masks apply to discrete action spaces only")
+        mean = F.linear(features, self.mean.weight, self.mean.bias)
+        return StateDependentGaussian(mean, features, self.log_std, self.noise)
+
+    def get_extra_state(self) -> dict:
+        return {"noise": self.noise}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.noise = state["noise"]
+
+
 def make_action_head(
     action_space: spaces.Space,
     in_dim: int,
     gain: float = POLICY_GAIN,
     squash: bool = False,
     log_std_init: float = 0.0,
+    sde: bool = False,
 ) -> nn.Module:
-    """The head for `action_space`; EnvError naming the space and the supported ones."""
+    """The head for `action_space` (sde: gSDE's, for Box actions); EnvError naming the space
+    and the supported ones."""
     if isinstance(action_space, spaces.Discrete):
         return CategoricalHead(in_dim, action_space, gain)
     if isinstance(action_space, spaces.MultiDiscrete):
         return MultiCategoricalHead(in_dim, action_space, gain)
     if isinstance(action_space, spaces.MultiBinary):
         return BernoulliHead(in_dim, action_space, gain)
+    if isinstance(action_space, spaces.Box) and sde:
+        return StateDependentGaussianHead(in_dim, action_space, gain, log_std_init)
     if isinstance(action_space, spaces.Box):
         return GaussianHead(in_dim, action_space, gain, squash, log_std_init)
     raise EnvError(

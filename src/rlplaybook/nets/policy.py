@@ -62,7 +62,10 @@ class ActorCritic(nn.Module):
     shared=False gives actor and critic separate trunks (PPO's default for vector obs);
     shared=True one trunk, two heads (the usual choice for images). recurrent=True adds a
     GRUCell after the trunk (one per role when not shared); its state is [B, state_size],
-    zeroed where an episode starts.
+    zeroed where an episode starts. sde=True explores Box actions with gSDE's head
+    (heads.StateDependentGaussianHead): noise a function of the actor's features.
+    ortho_init=False keeps PyTorch's default initialisation in place of the orthogonal one
+    with role gains (RL-Zoo turns it off for gSDE on MountainCarContinuous).
     """
 
     def __init__(
@@ -77,6 +80,8 @@ class ActorCritic(nn.Module):
         squash: bool = False,
         layer_norm: bool = False,
         log_std_init: float = 0.0,
+        sde: bool = False,
+        ortho_init: bool = True,
         seed: int | None = None,
     ):
         super().__init__()
@@ -94,9 +99,13 @@ class ActorCritic(nn.Module):
             feature_dim = gru_size
         self.state_size = (gru_size if shared else 2 * gru_size) if recurrent else 0
         self.action_head = make_action_head(
-            action_space, feature_dim, POLICY_GAIN, squash, log_std_init
+            action_space, feature_dim, POLICY_GAIN, squash, log_std_init, sde
         )
         self.value_head = orthogonal_init(nn.Linear(feature_dim, 1), VALUE_GAIN)
+        if not ortho_init:  # PyTorch's default init instead, layer by layer (SB3's ortho_init=False)
+            for module in self.modules():
+                if isinstance(module, (nn.Linear, nn.Conv2d)):
+                    module.reset_parameters()
         # the hot path calls the trunks directly when there is no featurizer to run
         self._actor_trunk = self._direct(self.actor_encoder)
         self._critic_trunk = self._direct(self.critic_encoder) if not shared else None

@@ -104,6 +104,9 @@ class AlertsConfig:
                                      "near-constant targets is noise)", min=0.0, max=1.0)
     alert_clip_low: float = param(0.001, "clip fraction counts as near 0 below this", min=0.0, max=1.0)
     alert_clip_high: float = param(0.9, "clip fraction counts as near 1 above this", min=0.0, max=1.0)
+    alert_clip_samples: int = param(1024, "clip fraction: judged on the fraction pooled over the latest "
+                                    "updates spanning at least this many env steps (an 8-sample "
+                                    "minibatch clips 0 or 1/8 by chance)", min=1)
     alert_clip_warmup: int = param(10, "clip fraction near 0: the first updates are not judged (a fresh "
                                    "policy's first steps clip little)", min=0)
     alert_clip_lr_frac: float = param(0.5, "clip fraction near 0: not judged once the learning rate has "
@@ -216,23 +219,52 @@ class PersistentRule(Rule):
 
     def check(self, metrics, step):
         found = _first(metrics, self.keys)
-        if found is None:
-            return None
-        bad = self.bad(found[1])
+        return None if found is None else self.judge(*found)
+
+    def judge(self, key: str, value: float):
+        bad = self.bad(value)
         self.run, self.fine = (self.run + 1, 0) if bad else (0, self.fine + 1)
         if self.run >= self.patience:
             self.firing = True
         elif self.fine >= self.patience:
             self.firing = False
         if self.firing:
-            return found[0], found[1], self.describe(found[0], found[1], max(self.run, 1))
+            return key, value, self.describe(key, value, max(self.run, 1))
         return None
+
+
+class StepPool:
+    """A per-update metric averaged over the latest updates that span at least `samples` env
+    steps, each weighted by the env steps it covers: a small update's value is noise (an A2C
+    batch's EV from 40 transitions, the clip fraction of an 8-sample minibatch), a pool of
+    ~1,000 steps is not. An update that already spans `samples` is its own pool."""
+
+    def __init__(self, samples: int) -> None:
+        self.samples = samples
+        self.items: deque[tuple[int, float]] = deque()  # (env steps covered, value)
+        self.last_step = 0
+
+    def add(self, value: float, step: int) -> float:
+        """Pool `value`, logged at env step `step`; returns the pooled mean."""
+        self.items.append((max(1, step - self.last_step), value))
+        self.last_step = step
+        while len(self.items) > 1 and self.steps - self.items[0][0] >= self.samples:
+            self.items.popleft()
+        return sum(n * v for n, v in self.items) / self.steps
+
+    @property
+    def steps(self) -> int:
+        return sum(n for n, _ in self.items)
+
+    def describe(self) -> str:
+        return "" if len(self.items) == 1 else f" (pooled over the last {self.steps} env steps)"
 
 
 class ClipFractionRule(PersistentRule):
     """PPO's clip fraction near 0 (steps too timid) or near 1 (over-stepping), `patience`
-    updates running. Small steps are trouble only when they get nowhere, so near 0 is not
-    judged in the first `warmup` updates, once a schedule has annealed the learning rate
+    updates running, the fraction pooled over `samples` env steps (StepPool). Small steps are
+    trouble only when they get nowhere, so near 0 is not judged in the first `warmup` updates
+    or before the pool is full, once a schedule has annealed the learning rate
     (`optim/lr_policy`) below `lr_frac` of its first value (small steps by design), nor while
     `episode/return_mean` has risen by more than `flat` (relative to |R| + 1) since the stretch
     of small steps began. RL-Zoo's PPO Acrobot-v1 settings clip nothing in their first 14
@@ -240,9 +272,10 @@ class ClipFractionRule(PersistentRule):
     climbs, ~0.5% of samples after that, and nothing in their last updates as lr goes to 0."""
 
     def __init__(self, low: float, high: float, patience: int, warmup: int, lr_frac: float,
-                 flat: float) -> None:
+                 flat: float, samples: int = 1) -> None:
         super().__init__("clip_fraction", ("ppo/clip_fraction",), self.bad_value, self.message, patience)
         self.low, self.high, self.warmup, self.lr_frac, self.flat = low, high, warmup, lr_frac, flat
+        self.pool = StepPool(samples)
         self.updates = 0
         self.first_lr: float | None = None
         self.stretch_return: float | None = None  # episode/return_mean when the small steps began
@@ -251,20 +284,17 @@ class ClipFractionRule(PersistentRule):
     def bad_value(self, v: float) -> bool:
         return v > self.high or (self.judge_low and v < self.low)
 
-    @staticmethod
-    def message(k: str, v: float, n: int) -> str:
-        return (f"{k} = {v:.3g} near {'0 (steps too timid)' if v < 0.5 else '1 (over-stepping)'}"
-                f" for {n} updates (healthy 0.1-0.3)")
-
     def check(self, metrics, step):
         if _first(metrics, self.keys) is None:
             return None
         self.updates += 1
+        fraction = self.pool.add(metrics["ppo/clip_fraction"], step)
         lr = _first(metrics, ("optim/lr_policy",))
         if lr is not None and self.first_lr is None:
             self.first_lr = lr[1]
         annealed = lr is not None and self.first_lr is not None and lr[1] < self.lr_frac * self.first_lr
-        small = metrics["ppo/clip_fraction"] < self.low and self.updates > self.warmup and not annealed
+        full = self.pool.steps >= self.pool.samples
+        small = fraction < self.low and self.updates > self.warmup and full and not annealed
         ret = _first(metrics, ("episode/return_mean",))
         if not small:
             self.stretch_return = None
@@ -273,7 +303,11 @@ class ClipFractionRule(PersistentRule):
         rising = (ret is not None and self.stretch_return is not None
                   and ret[1] - self.stretch_return > self.flat * (abs(self.stretch_return) + 1.0))
         self.judge_low = small and not rising
-        return super().check(metrics, step)
+        return self.judge("ppo/clip_fraction", fraction)
+
+    def message(self, k: str, v: float, n: int) -> str:
+        near = "0 (steps too timid)" if v < 0.5 else "1 (over-stepping)"
+        return f"{k} = {v:.3g}{self.pool.describe()} near {near} for {n} updates (healthy 0.1-0.3)"
 
 
 # differential entropy of N(0, 1) in one dimension: H = 1/2 log(2 pi e) + log std
@@ -306,8 +340,9 @@ def policy_info(action_space: Any, agent_config: Any = None) -> PolicyInfo:
     action_range = float(np.exp(np.log(width).mean())) if finite else None
     initial = None
     log_std = getattr(agent_config, "log_std_init", None)
-    if isinstance(log_std, (int, float)) and not getattr(agent_config, "squash", False):
-        initial = dims * (GAUSS_ENTROPY_0 + float(log_std))  # state-independent log-std at init
+    state_dependent = getattr(agent_config, "squash", False) or getattr(agent_config, "use_sde", False)
+    if isinstance(log_std, (int, float)) and not state_dependent:
+        initial = dims * (GAUSS_ENTROPY_0 + float(log_std))  # the log-std at init, every state
     return PolicyInfo("gaussian", dims, action_range, initial)
 
 
@@ -412,10 +447,7 @@ def target_variance(metrics: Mapping[str, Any], ev: float) -> float | None:
 
 class NegativeEVRule(Rule):
     """The critic predicts worse than a constant (EV below `floor`, a little under 0),
-    `patience` judged updates running. EV is
-    pooled over the latest updates that span at least `samples` env steps (weighted by the
-    steps each covers): an A2C update's EV comes from 40 transitions and flips sign by chance,
-    a pool of ~1,000 does not; an update that already spans `samples` is its own pool. Not
+    `patience` judged updates running, EV pooled over `samples` env steps (StepPool). Not
     judged: the first `warmup` updates and the first `warmup` pools' worth of env steps, and
     updates whose value targets hardly vary (below `var_frac` of the largest target variance
     seen), where EV is a ratio of two tiny numbers."""
@@ -429,15 +461,7 @@ class NegativeEVRule(Rule):
         self.floor = floor
         self.updates = self.run = 0
         self.peak = 0.0
-        self.pool: deque[tuple[int, float]] = deque()  # (env steps covered, EV) of recent updates
-        self.last_step = 0
-
-    def pooled(self, ev: float, step: int) -> float:
-        self.pool.append((max(1, step - self.last_step), ev))
-        self.last_step = step
-        while len(self.pool) > 1 and sum(n for n, _ in self.pool) - self.pool[0][0] >= self.samples:
-            self.pool.popleft()
-        return sum(n * e for n, e in self.pool) / sum(n for n, _ in self.pool)
+        self.pool = StepPool(samples)
 
     def check(self, metrics, step):
         found = _first(metrics, ("explained_variance",))
@@ -445,7 +469,7 @@ class NegativeEVRule(Rule):
             return None
         key, ev_update = found
         self.updates += 1
-        ev = self.pooled(ev_update, step)
+        ev = self.pool.add(ev_update, step)
         var = target_variance(metrics, ev_update)
         if var is not None:
             self.peak = max(self.peak, var)
@@ -456,10 +480,9 @@ class NegativeEVRule(Rule):
             return None
         spread = ("value-target variance unknown" if var is None else
                   f"value-target variance {var:.4g}, {100 * var / self.peak:.3g}% of its peak")
-        steps = sum(n for n, _ in self.pool)
-        pool = "" if len(self.pool) == 1 else f" (pooled over the last {steps} env steps)"
-        return key, ev, (f"{key} = {ev:.3g}{pool} negative for {self.run} updates ({spread}): value "
-                         "targets inconsistent (normalize returns, reduce gamma/lambda, check vf_coef)")
+        return key, ev, (f"{key} = {ev:.3g}{self.pool.describe()} negative for {self.run} updates "
+                         f"({spread}): value targets inconsistent (normalize returns, reduce "
+                         "gamma/lambda, check vf_coef)")
 
 
 class ModelVsReturnRule(Rule):
@@ -545,7 +568,7 @@ def build_rules(cfg: AlertsConfig, total_steps: int, policy: PolicyInfo | None =
         EntropyCollapseRule(int(cfg.alert_early_frac * total_steps), policy or PolicyInfo(),
                             cfg.alert_entropy_min, cfg.alert_entropy_drop, cfg.alert_entropy_std_frac),
         ClipFractionRule(cfg.alert_clip_low, cfg.alert_clip_high, p, cfg.alert_clip_warmup,
-                         cfg.alert_clip_lr_frac, cfg.alert_return_flat),
+                         cfg.alert_clip_lr_frac, cfg.alert_return_flat, cfg.alert_clip_samples),
         PersistentRule(
             "alpha_high", ("sac/alpha",), lambda v: v > cfg.alert_alpha_max,
             lambda k, v, n: f"{k} = {v:.3g} above {cfg.alert_alpha_max:g} for {n} logged updates: "

@@ -1,7 +1,6 @@
-# After RL-Baselines3-Zoo's MountainCarContinuous-v0 settings (gSDE replaced by a small
-# fixed initial std). Does NOT reach the flag: seeds 0-4 end at 0.0 after 20k steps (the
-# policy learns to stand still; docs/robustness.md), where RL-Zoo's 88.3 relies on gSDE's
-# state-dependent exploration, which we do not have yet.
+# RL-Baselines3-Zoo's tuned PPO settings for MountainCarContinuous-v0, gSDE included
+# (use_sde, PyTorch's default init as the zoo's ortho_init=False). docs/robustness.md has
+# every seed's final; without gSDE the policy learns to stand still (0.0 on seeds 0-4).
 n_envs: 1
 total_steps: 20000
 normalize_obs: true
@@ -17,3 +16,5 @@ clip_eps: 0.1
 max_grad_norm: 5.0
 vf_coef: 0.19
 log_std_init: -3.29
+use_sde: true
+ortho_init: false
