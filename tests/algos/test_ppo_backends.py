@@ -57,12 +57,14 @@ FIELD_VALUES = {
     "clip_value": {"clip_value": 0.05},
     "normalize_advantages": {"normalize_advantages": False},
     "target_kl": {"target_kl": 1e-7},
+    "ortho_init": {"ortho_init": False},
 }
 # a non-default value for each field the fast backend leaves to autograd
 UNSUPPORTED_VALUES = {"recurrent": True, "squash": True, "int_value_head": True, "gamma_int": 0.9,
-                      "ext_adv_coef": 1.0, "int_adv_coef": 0.5, "cost_critic": True}
+                      "ext_adv_coef": 1.0, "int_adv_coef": 0.5, "cost_critic": True, "use_sde": True,
+                      "sde_sample_freq": 4}
 SELECTOR = "ppo_backend"
-HEADS = {"log_std_init": ["gaussian"], "squash": ["gaussian"]}  # default: both heads
+HEADS = {"log_std_init": ["gaussian"], "squash": ["gaussian"], "use_sde": ["gaussian"]}  # default: both heads
 
 
 def train(head: str, settings: dict, backend: str) -> tuple[PPO, list[dict]]:

@@ -56,6 +56,7 @@ FAST_UNSUPPORTED = frozenset({
     "squash",  # a tanh-squashed Gaussian (log-prob through atanh)
     "int_value_head", "gamma_int", "ext_adv_coef", "int_adv_coef",  # the intrinsic value head
     "cost_critic",  # the cost value head
+    "use_sde", "sde_sample_freq",  # gSDE: a std per (feature, action), through the features
 })
 
 
