@@ -63,6 +63,7 @@ CASES = {
     "td3bc": (PENDULUM, OFFLINE),
     "iql": (PENDULUM, OFFLINE),
     "cql": (PENDULUM, {**OFFLINE, "n_actions": 2}),
+    "discrete-cql": (CARTPOLE, {**OFFLINE, "dataset": "contract/cartpole-random-v0"}),
     "mopo": (PENDULUM, {**MODEL, **OFFLINE, "model_refresh_every": 16, "rollout_starts": 16, "rollout_length": 2}),
     "morel": (PENDULUM, {**MODEL, **OFFLINE, "model_refresh_every": 16, "rollout_starts": 16, "rollout_length": 2}),
 }
@@ -74,12 +75,13 @@ N_ENVS = 2
 
 @pytest.fixture(scope="module", autouse=True)
 def offline_dataset(tmp_path_factory):
-    """The dataset the offline learners are built on (one random Pendulum episode)."""
+    """The datasets the offline learners are built on (one random episode each)."""
     from rlplaybook.offline.collect import collect
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("MINARI_DATASETS_PATH", str(tmp_path_factory.mktemp("minari")))
         collect("random", OFFLINE["dataset"], 1, PENDULUM)
+        collect("random", CASES["discrete-cql"][1]["dataset"], 1, CARTPOLE)
         yield
 
 

@@ -9,7 +9,10 @@ rest is E = 15. Greedy it scores about -184 over 20 episodes (SAC's usual: about
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
+
 import numpy as np
+import pytest
 from gymnasium import spaces
 
 from rlplaybook.envs.make import make_env
@@ -94,3 +97,38 @@ def write_raw(
             code_permalink="tests",
             description="raw",
         )
+
+
+CARTPOLE = "CartPole-v1"
+CARTPOLE_EXPERT = "test/cartpole-expert-v0"
+
+
+def cartpole_controller(obs: np.ndarray) -> np.int64:
+    """Push towards where the pole is falling (angle, its rate, a little of the cart's drift):
+    500 on every seed tried."""
+    x, speed, angle, spin = obs
+    return np.int64(angle + 0.5 * spin + 0.01 * x + 0.1 * speed > 0)
+
+
+def build_cartpole_datasets(episodes: int = 10) -> None:
+    """expert: `episodes` noise-free episodes of the controller (each 500 steps, truncated):
+    one action per state, none of the other, and no terminal state."""
+    env = make_env(CARTPOLE)
+    try:
+        expert = record_episodes(env, cartpole_controller, episodes, seed=1000)
+        write_dataset(CARTPOLE_EXPERT, expert, CARTPOLE, env.observation_space, env.action_space,
+                      "heuristic", "tests/offline/offline_datasets.py")
+    finally:
+        env.close()
+
+
+def dataset_root(tmp_path_factory, *builders: Callable[[], None]) -> Iterator:
+    """A module fixture's body: a fresh Minari root, MINARI_DATASETS_PATH pointing at it while
+    the module runs, the datasets `builders` write in it."""
+    root = tmp_path_factory.mktemp("minari")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("MINARI_DATASETS_PATH", str(root))
+    for build in builders:
+        build()
+    yield root
+    mp.undo()

@@ -99,7 +99,7 @@ TRAIN_ERRORS = [
     (["bc", "--env", PENDULUM], r"bc learns offline from a dataset: pass --dataset"),
     (
         ["sac", "--env", PENDULUM, "--dataset", EXPERT],
-        r"--dataset 'test/pendulum-expert-v0' needs an offline algorithm \(allowed: bc, cql, iql, mopo, morel, td3bc\); sac",
+        r"--dataset 'test/pendulum-expert-v0' needs an offline algorithm \(allowed: bc, cql, discrete-cql, iql, mopo, morel, td3bc\); sac",
     ),
     (
         ["iql", "--dataset", "test/pendulum-expret-v0"],

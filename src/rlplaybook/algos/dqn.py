@@ -198,7 +198,8 @@ class DQN(OffPolicyAgent):
             loss = (weights * mask * per_sample).sum() / mask.sum().clamp(min=1.0)
         else:
             loss = (weights * per_sample).mean()
-        self.step_optimizer(self.optimizer, loss)
+        penalty, penalty_stats = self.q_penalty(batch, q_all, q)
+        self.step_optimizer(self.optimizer, loss + penalty)
         self.set_priorities(batch, td_error.detach().mean(1))
         if self.gradient_steps % c.target_update_interval == 0:
             polyak_update(self.optimizer.flat, self.target_params, c.tau)
@@ -215,7 +216,12 @@ class DQN(OffPolicyAgent):
             }
             if self.n_heads > 1:  # spread of the heads' Q(s, a): the ensemble's uncertainty
                 stats["dqn/head_q_std"] = q.std(1).mean()
-        return stats
+        return {**stats, **penalty_stats}
+
+    def q_penalty(self, batch, q_all: torch.Tensor, q: torch.Tensor) -> tuple[Any, dict[str, torch.Tensor]]:
+        """A term added to the TD loss on Q(s, .) [B, K, A] and Q(s, a) [B, K], with its
+        metrics: none for DQN; discrete CQL's conservative penalty (offline/cql_discrete.py)."""
+        return 0.0, {}
 
     @property
     def exploration_key(self) -> str:

@@ -32,6 +32,7 @@ ALGORITHMS: dict[str, str] = {
     "td3bc": "rlplaybook.offline.td3bc:TD3BC",
     "iql": "rlplaybook.offline.iql:IQL",
     "cql": "rlplaybook.offline.cql:CQL",
+    "discrete-cql": "rlplaybook.offline.cql_discrete:DiscreteCQL",
     "mopo": "rlplaybook.offline.mopo:MOPO",
     "morel": "rlplaybook.offline.morel:MOReL",
 }

@@ -41,14 +41,18 @@ class OfflineAgent(OffPolicyAgent):
 
     @classmethod
     def check_spaces(cls, obs_space, action_space) -> None:
+        if isinstance(action_space, spaces.Discrete):
+            raise EnvError(f"{cls.name} needs a 1-D Box action space, got {action_space} "
+                           "(for Discrete actions: discrete-cql)")
         check_continuous(cls.name, obs_space, action_space)
         if not isinstance(obs_space, spaces.Box):  # datasets hold no Dict observations (datasets.py)
             raise EnvError(f"{cls.name} learns from datasets of Box observations, got {obs_space}")
 
     def __init__(self, config, obs_space, action_space, n_envs: int, seed: int, total_steps: int = 0) -> None:
         super().__init__(config, obs_space, action_space, n_envs, seed, total_steps)
-        self.box = UnitBox(action_space)
-        self.action_dim = action_space.shape[0]
+        discrete = isinstance(action_space, spaces.Discrete)  # discrete CQL's
+        self.box = None if discrete else UnitBox(action_space)
+        self.action_dim = int(action_space.n) if discrete else action_space.shape[0]
         size = int(np.prod(obs_space.shape)) if obs_space.shape else 1
         self.obs_mean, self.obs_std = torch.zeros(size), torch.ones(size)
         self._batch: ReplayBatch | None = None
