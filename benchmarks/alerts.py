@@ -17,11 +17,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import gymnasium as gym
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_store import ResultsFile, train_to_end  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "alerts.json"
 
@@ -68,24 +70,23 @@ BROKEN = [  # (algo, env, fields, the fault, the rule that should fire)
 
 
 def run_one(algo: str, env: str, fields: dict, seed: int = 0) -> dict:
-    from rlplaybook.experiment import run
-
-    spec = run.resolve(algo, env, sets={"tensorboard": False, "progress": "off", "alert_print": False,
-                                        **fields}, flags={"seed": seed})
     start = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix=f"alerts-{algo}-") as root:
-        summary, run_dir = run.train(spec, f"{root}/run", console=False)
-        if "stop_reason" in summary:  # a stopped run (SIGTERM, a NaN streak) is not a result
-            raise RuntimeError(f"{algo} {env} stopped early: {summary['stop_reason']}")
-        alerts_file = Path(run_dir) / "alerts.jsonl"
-        first = [json.loads(line) for line in alerts_file.open()] if alerts_file.exists() else []
+    done = train_to_end(algo, env, {"tensorboard": False, "progress": "off", "alert_print": False, **fields},
+                        {"seed": seed})
     return {"algo": algo, "env": env, "fields": {k: v for k, v in fields.items() if k != "env_wrappers"},
             "reward_scale": 1000.0 if "env_wrappers" in fields else 1.0, "seed": seed,
-            "budget": spec.trainer.total_steps, "final": round(summary["eval/return_mean"], 2),
-            "alerts": summary.get("alerts/by_rule", {}),
+            "budget": done.total_steps, "final": round(done.summary["eval/return_mean"], 2),
+            "alerts": done.summary.get("alerts/by_rule", {}),
             "first_alerts": [{"step": a["time/steps"], "rule": a["rule"], "message": a["message"]}
-                             for a in first[:3]],
+                             for a in done.alerts[:3]],
             "wall_s": round(time.perf_counter() - start, 1)}
+
+
+def _key(r: dict) -> tuple:
+    return r["kind"], r["algo"], r["env"], json.dumps(r["fields"], sort_keys=True), r["reward_scale"]
+
+
+STORE = ResultsFile(RESULTS, _key, sort=False)  # the table keeps the order runs were listed in
 
 
 def table(results: list[dict]) -> str:
@@ -106,26 +107,18 @@ def main() -> None:
     parser.add_argument("--only", choices=["healthy", "broken"], default=None)
     parser.add_argument("--table", action="store_true", help="print the table of the saved results only")
     args = parser.parse_args()
-    saved = json.loads(RESULTS.read_text()) if RESULTS.exists() else []
     if args.table:
-        print(table(saved))
+        print(table(STORE.load()))
         return
     jobs = [("healthy", a, e, f, None, None) for a, e, f in HEALTHY] if args.only != "broken" else []
     if args.only != "healthy":
         jobs += [("broken", a, e, f, fault, rule) for a, e, f, fault, rule in BROKEN]
-    new = []
+    merged = STORE.load()
     for kind, algo, env, fields, fault, rule in jobs:
         r = {"kind": kind, **run_one(algo, env, fields), "fault": fault, "expected": rule}
-        new.append(r)
+        merged = STORE.upsert([r])  # saved as each run ends
         print(f"{kind} {algo} {env} {fault or ''}: alerts {r['alerts']}, final {r['final']}, "
               f"{r['wall_s']} s", file=sys.stderr, flush=True)
-    def key(r: dict) -> tuple:
-        return r["kind"], r["algo"], r["env"], json.dumps(r["fields"], sort_keys=True), r["reward_scale"]
-
-    done = {key(r) for r in new}
-    merged = [r for r in saved if key(r) not in done] + new
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(merged, indent=1) + "\n")
     print(table(merged))
 
 

@@ -16,15 +16,13 @@ one torch thread. Results go to benchmarks/results/dreamer_variants.json.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
-from rlplaybook.experiment import run
-from rlplaybook.experiment.plots import read_metrics
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_store import ResultsFile, eval_curve, train_to_end  # noqa: E402
 
 ENV = "rlplaybook/PixelReach-v0"
 RESULTS = Path(__file__).resolve().parent / "results" / "dreamer_variants.json"
@@ -39,17 +37,14 @@ GOAL = -10.0  # a mean return above this: nearly every episode on the goal (rand
 
 def run_one(variant: str, seed: int) -> dict:
     sets = {"tensorboard": False, "progress": "off", "eval_every": 500, **VARIANTS[variant]}
-    spec = run.resolve("dreamer", ENV, sets=sets, flags={"seed": seed})
     start = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="dreamer-variants-") as root:
-        summary, run_dir = run.train(spec, f"{root}/run", console=False)
-        if "stop_reason" in summary:  # a stopped run (SIGTERM, a NaN streak) is not a result
-            raise RuntimeError(f"{variant} seed {seed} stopped early: {summary['stop_reason']}")
-        rows = read_metrics(run_dir)
-    curve = [[r["time/steps"], round(r["eval/return_mean"], 2)] for r in rows if "eval/return_mean" in r]
-    return {"variant": variant, "seed": seed, "final": round(summary["eval/return_mean"], 2),
-            "success": summary.get("eval/success_rate"), "curve": curve,
+    done = train_to_end("dreamer", ENV, sets, {"seed": seed})
+    return {"variant": variant, "seed": seed, "final": round(done.summary["eval/return_mean"], 2),
+            "success": done.summary.get("eval/success_rate"), "curve": eval_curve(done.rows),
             "wall_s": round(time.perf_counter() - start, 1)}
+
+
+STORE = ResultsFile(RESULTS, lambda r: (r["variant"], r["seed"]), sort=False)
 
 
 def table(results: list[dict]) -> str:
@@ -74,13 +69,12 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
     parser.add_argument("--table", action="store_true")
     args = parser.parse_args()
-    results = json.loads(RESULTS.read_text()) if RESULTS.exists() else []
+    results = STORE.load()
     if not args.table:
         for variant in args.only:
             for seed in args.seeds:
                 r = run_one(variant, seed)
-                results = [x for x in results if (x["variant"], x["seed"]) != (variant, seed)] + [r]
-                RESULTS.write_text(json.dumps(results, indent=1) + "\n")
+                results = STORE.upsert([r])
                 print(f"{variant} seed {seed}: final {r['final']}, {r['wall_s']} s", file=sys.stderr,
                       flush=True)
     print(table(results))

@@ -24,15 +24,16 @@ label "+simhash, cookbook"); `--only dqn dqn+simhash` runs them through presets.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from presets import load_results, run_one, save_results  # noqa: E402  (the same run and record)
+from results_store import ResultsFile  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "exploration_mountaincar.json"
+STORE = ResultsFile(RESULTS, lambda r: (r["arm"], r["seed"]))  # the PPO arms' runs
 ENV = "MountainCar-v0"
 PPO = {"total_steps": 300_000, "n_envs": 16, "n_steps": 16, "batch_size": 64, "n_epochs": 4, "gamma": 0.99,
        "gae_lambda": 0.98, "ent_coef": 0.0, "normalize_obs": True, "eval_every": 30_000}
@@ -51,7 +52,7 @@ PRESET_LABEL = {"dqn": "", "dqn+simhash": "+simhash, cookbook"}  # the DQN arms'
 
 def all_results() -> list[dict]:
     """This benchmark's PPO runs and the DQN arms' runs from the robustness table's JSON."""
-    ours = json.loads(RESULTS.read_text()) if RESULTS.exists() else []
+    ours = STORE.load()
     label_arm = {label: arm for arm, label in PRESET_LABEL.items()}
     dqn = [{"arm": label_arm[r.get("variant", "")], **r} for r in load_results()
            if (r["algo"], r["env"]) == ("dqn", ENV) and r.get("variant", "") in label_arm]
@@ -97,11 +98,7 @@ def main() -> None:
                     save_results([r])
                 else:
                     r = {"arm": arm, **run_one(algo, ENV, seed, fields, arm)}
-                    saved = json.loads(RESULTS.read_text()) if RESULTS.exists() else []
-                    saved = [s for s in saved if (s["arm"], s["seed"]) != (arm, seed)] + [r]
-                    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-                    saved.sort(key=lambda s: (s["arm"], s["seed"]))
-                    RESULTS.write_text(json.dumps(saved, indent=1) + "\n")
+                    STORE.upsert([r])
                 print(f"{arm} seed {seed}: final {r['final']}, {r['wall_s']} s", file=sys.stderr, flush=True)
     print(table(all_results()))
 

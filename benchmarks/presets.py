@@ -24,15 +24,17 @@ one trained agent per row, evaluated for ~150k deterministic steps, at the zoo's
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
-import tempfile
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from importlib import resources
 from pathlib import Path
 
 from rlplaybook.core.config import parse_set_args
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_store import ResultsFile, eval_curve, train_to_end  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "presets.json"
 CLASSIC = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "MountainCarContinuous-v0", "Pendulum-v1",
@@ -72,37 +74,22 @@ def run_one(algo: str, env: str, seed: int, sets: dict | None = None, label: str
 
     base = {"tensorboard": False, "progress": "off", **(sets or {})}
     spec = run.resolve(algo, env, sets=base, flags={"seed": seed})
-    budget = spec.trainer.total_steps
-    every = spec.trainer.eval_every or budget // 10
-    spec = run.resolve(algo, env, sets={**base, "eval_every": every}, flags={"seed": seed})
+    every = spec.trainer.eval_every or spec.trainer.total_steps // 10
     start = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix=f"presets-{algo}-") as root:
-        summary, run_dir = run.train(spec, f"{root}/run", console=False)
-        if "stop_reason" in summary:  # a stopped run (SIGTERM, a NaN streak) is not a result
-            raise RuntimeError(f"{algo} {env} seed {seed} stopped early: {summary['stop_reason']}")
-        rows = [json.loads(line) for line in open(f"{run_dir}/metrics.jsonl")]
-    curve = [[r["time/steps"], round(r["eval/return_mean"], 2)] for r in rows if "eval/return_mean" in r]
+    done = train_to_end(algo, env, {**base, "eval_every": every}, {"seed": seed})
     return {"algo": algo, "env": env, "variant": label, "sets": sets or {}, "seed": seed,
-            "budget": budget, "eval_every": every,
-            "final": round(summary["eval/return_mean"], 2), "curve": curve,
-            "alerts": summary.get("alerts/by_rule", {}),
+            "budget": done.total_steps, "eval_every": every,
+            "final": round(done.summary["eval/return_mean"], 2), "curve": eval_curve(done.rows),
+            "alerts": done.summary.get("alerts/by_rule", {}),
             "wall_s": round(time.perf_counter() - start, 1)}
-
-
-def load_results() -> list[dict]:
-    return json.loads(RESULTS.read_text()) if RESULTS.exists() else []
 
 
 def _key(r: dict) -> tuple:
     return r["algo"], r["env"], r.get("variant", ""), r["seed"]
 
 
-def save_results(new: list[dict]) -> list[dict]:
-    done = {_key(r) for r in new}
-    merged = sorted([r for r in load_results() if _key(r) not in done] + new, key=_key)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(merged, indent=1) + "\n")
-    return merged
+STORE = ResultsFile(RESULTS, _key)
+load_results, save_results = STORE.load, STORE.upsert
 
 
 def markdown(results: list[dict]) -> str:
