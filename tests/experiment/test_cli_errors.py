@@ -41,6 +41,8 @@ def run_cli(args, tmp_path, capsys):
          "frame_stack=2 on 'CliffWalking-v1'.*Discrete"),
         (["train", "q-learning", "--env", "CartPole-v1"], "Discrete"),
         (["train", "ppo", "--env", "CartPole-v1", "--set", "clip_eps=-1"], r"'clip_eps': value -1.0 is out of range"),
+        (["train", "random", "--env", "CartPole-v1", "--set", "torch_threads=2147483647"],
+         r"'torch_threads': value 2147483647 is out of range"),
         (["train", "ppo", "--env", "CartPole-v1", "--set", "use_sde=true"],
          r"use_sde=true explores Box actions; this env's are Discrete\(2\)"),
         (["train", "ppo", "--env", "Pendulum-v1", "--set", "use_sde=true", "--set", "squash=true"],

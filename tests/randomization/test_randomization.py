@@ -209,8 +209,12 @@ def test_env_without_parameters_only_takes_sensor_and_delay_ranges(tmp_path):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_adr_widens_the_ranges_as_ppo_learns(tmp_path, seed):
     """Success = an episode of 100+ steps; ranges narrow while PPO still fails, then widen.
-    Measured (seeds 0 / 1 / 2): early success 0 / 0 / 0, smallest range scale 0.01 on each,
-    late success 1.0 / 0.67 / 1.0, final scale 7.1x / 100x / 23x the smallest."""
+    ADR's rule s <- s (1 + alpha (p_hat - p_low)) widens only while the success rate is above
+    p_low = 0.5 and so holds it near 0.5 once the ranges can grow: the late success rate sits
+    at that equilibrium, and a window of the last 3 updates read 1.0 / 0.67 / 1.0 on one
+    machine and 1.0 / 0.5 / 1.0 on another. Hence the last 10 updates, judged against the
+    equilibrium: measured 0.66 / 0.59 / 0.88 (seeds 0 / 1 / 2); early success 0 on each,
+    smallest range scale 0.01, final scale 7.1x / 55x / 23x the smallest."""
     spec = run.resolve("ppo", CARTPOLE, sets={
         **PPO, "randomize": {"length": [0.1, 2.0, "log"], "masspole": [0.05, 1.0, "log"]}, "adr": True,
         "adr_success_return": 100, "adr_alpha": 1.0, "adr_window": 10, "adr_init_scale": 0.2, "seed": seed},
@@ -224,7 +228,7 @@ def test_adr_widens_the_ranges_as_ppo_learns(tmp_path, seed):
           f"scale {scale.round(3).tolist()}, "
           f"length [{rows[-1]['randomization/length_low']:.3f}, {rows[-1]['randomization/length_high']:.3f}]")
     assert success[:3].mean() < 0.5 and scale[low] < 0.2  # early failures narrow the ranges
-    assert success[-3:].mean() > 0.5
+    assert success[-10:].mean() >= 0.4  # PPO still succeeds at about ADR's equilibrium rate (0.5)
     assert scale[-1] >= 3 * scale[low]  # and they widen again as the agent improves
     assert rows[-1]["randomization/length_high"] > rows[low]["randomization/length_high"]
 

@@ -79,7 +79,8 @@ class TrainerConfig:
     episode_window: int = param(20, "recent episodes behind episode/return_mean", min=1)
     tensorboard: bool = param(True, "also write TensorBoard event files to tb/")
     progress: Literal["auto", "on", "off"] = param("auto", "live progress bar (auto: on a tty)")
-    torch_threads: int = param(1, "torch intra-op threads (1 is fastest for small nets)", min=1)
+    # bounded: OpenMP allocates per thread up front, and 2**31 of them abort the process
+    torch_threads: int = param(1, "torch intra-op threads (1 is fastest for small nets)", min=1, max=1024)
     step_timeout: float = param(300.0, "seconds an async env worker may take for one step, and a "
                                 "sync env step after SIGINT/SIGTERM, before the run stops with an "
                                 "error", min=0.0, min_exclusive=True)
