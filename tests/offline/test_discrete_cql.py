@@ -64,8 +64,14 @@ def test_a_run_logs_the_gap_and_reloads_for_evaluation(cartpole_data, tmp_path, 
     (["cql", "--dataset", CARTPOLE_EXPERT],
      r"cql needs a 1-D Box action space, got Discrete\(2\) \(for Discrete actions: discrete-cql\)"),
     (["td3bc", "--dataset", CARTPOLE_EXPERT], r"td3bc needs a 1-D Box action space.*discrete-cql"),
+    (["discrete-cql", "--dataset", CARTPOLE_EXPERT, "--set", "prioritized=true"],
+     r"discrete-cql learns from a dataset's one-step transitions, sampled uniformly: prioritized=true "
+     r"does not apply \(allowed: prioritized=false\)"),
+    (["discrete-cql", "--dataset", CARTPOLE_EXPERT, "--set", "bootstrap_heads=5"],
+     r"bootstrap_heads=5 does not apply \(allowed: bootstrap_heads=1\)"),
+    (["iql", "--dataset", EXPERT, "--set", "n_step=3"], r"iql learns from .*: n_step=3 does not apply"),
 ])
-def test_the_wrong_family_for_the_actions_is_one_line(args, pattern, cartpole_data, tmp_path, capsys):
+def test_the_wrong_family_or_a_replay_only_setting_is_one_line(args, pattern, cartpole_data, tmp_path, capsys):
     run_dir = tmp_path / "run"
     assert main(["train", *args, "--run-dir", str(run_dir)]) == 2
     lines = capsys.readouterr().err.strip().splitlines()

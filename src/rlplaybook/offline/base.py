@@ -64,9 +64,19 @@ class OfflineAgent(OffPolicyAgent):
     def batch_size(self) -> int:
         return self.config.batch_size
 
+    # replay settings with no meaning for the uniformly sampled one-step transitions the dataset
+    # collector hands over: refused rather than silently ignored (online fine-tuning keeps them)
+    DATASET_REFUSES = {"prioritized": False, "n_step": 1, "her": False, "bootstrap_heads": 1}
+
     def bind_dataset(self, data: Any) -> None:
         """The run's dataset (offline.datasets.TransitionSet), before training: its state
         statistics when normalize_obs."""
+        for name, default in self.DATASET_REFUSES.items():
+            value = getattr(self.config, name, default)
+            if value != default:
+                shown, allowed = (str(v).lower() if isinstance(v, bool) else v for v in (value, default))
+                raise ConfigError(f"{self.name} learns from a dataset's one-step transitions, sampled "
+                                  f"uniformly: {name}={shown} does not apply (allowed: {name}={allowed})")
         if not self.config.normalize_obs:
             return
         if data.obs.ndim != 2 or not np.issubdtype(data.obs.dtype, np.floating):
