@@ -41,12 +41,17 @@ class OfflineAgent(OffPolicyAgent):
 
     @classmethod
     def check_spaces(cls, obs_space, action_space) -> None:
+        cls.check_actions(obs_space, action_space)
+        if not isinstance(obs_space, spaces.Box):  # datasets hold no Dict observations (datasets.py)
+            raise EnvError(f"{cls.name} learns from datasets of Box observations, got {obs_space}")
+
+    @classmethod
+    def check_actions(cls, obs_space, action_space) -> None:
+        """The continuous learners' Box actions (discrete-cql overrides it)."""
         if isinstance(action_space, spaces.Discrete):
             raise EnvError(f"{cls.name} needs a 1-D Box action space, got {action_space} "
                            "(for Discrete actions: discrete-cql)")
         check_continuous(cls.name, obs_space, action_space)
-        if not isinstance(obs_space, spaces.Box):  # datasets hold no Dict observations (datasets.py)
-            raise EnvError(f"{cls.name} learns from datasets of Box observations, got {obs_space}")
 
     def __init__(self, config, obs_space, action_space, n_envs: int, seed: int, total_steps: int = 0) -> None:
         super().__init__(config, obs_space, action_space, n_envs, seed, total_steps)

@@ -40,19 +40,11 @@ class DiscreteCQL(OfflineAgent, DQN):
     checkpointed = DQN.checkpointed
 
     @classmethod
-    def check_spaces(cls, obs_space, action_space) -> None:
+    def check_actions(cls, obs_space, action_space) -> None:
         if not isinstance(action_space, spaces.Discrete):
             raise EnvError(f"discrete-cql needs a Discrete action space, got {action_space} "
                            "(for Box actions: cql)")
-        if not isinstance(obs_space, spaces.Box):  # datasets hold no Dict observations
-            raise EnvError(f"discrete-cql learns from datasets of Box observations, got {obs_space}")
         DQN.check_spaces(obs_space, action_space)
-
-    def __init__(self, config: DiscreteCQLConfig, obs_space, action_space, n_envs: int, seed: int,
-                 total_steps: int = 0) -> None:
-        super().__init__(config, obs_space, action_space, n_envs, seed, total_steps)
-        if config.normalize_obs:
-            self.numpy_q = None  # the numpy mirror reads raw observations
 
     # DQN's actions, values and TD update, not the continuous learners' unit box
     stored_action = DQN.stored_action
@@ -63,17 +55,13 @@ class DiscreteCQL(OfflineAgent, DQN):
         return DQN.learn(self, batch, record)
 
     def q_values(self, obs, noise: bool) -> np.ndarray:
-        if self.numpy_q is not None:
-            return self.numpy_q(obs)
-        with torch.no_grad():
-            return self.q_net(self.normalize(self.to_tensor(obs))).numpy()
+        """DQN's, on the states normalised as the learner saw them (normalize_obs)."""
+        if self.config.normalize_obs:
+            obs = self.normalize(self.to_tensor(obs)).numpy()
+        return DQN.q_values(self, obs, noise)
 
     def q_penalty(self, batch, q_all: torch.Tensor, q: torch.Tensor) -> tuple[Any, dict[str, torch.Tensor]]:
         gap = (torch.logsumexp(q_all, dim=2) - q).mean()  # >= 0; 0 only if one action has all the mass
-        if self.config.cql_alpha == 0.0:  # naive offline DQN: the penalty is only watched
-            penalty = 0.0
-        else:
-            penalty = self.config.cql_alpha * gap
         with torch.no_grad():
             greedy = q_all.mean(1).argmax(1)
             stats = {
@@ -82,4 +70,4 @@ class DiscreteCQL(OfflineAgent, DQN):
                 "offline/q_policy_mean": q_all.mean(1).max(1).values.mean(),
                 "offline/action_match": (greedy == batch.actions.long()).float().mean(),
             }
-        return penalty, stats
+        return self.config.cql_alpha * gap, stats  # cql_alpha=0: naive offline DQN, the gap only watched
