@@ -116,10 +116,12 @@ def test_a_poisoned_loss_skips_the_optimizer_step(tmp_path):
 
 
 def test_off_policy_poisoned_loss_is_skipped_too(tmp_path):
+    """(The poison is an autograd hook, so the autograd backend; the numpy backend's skip of a
+    NaN gradient: tests/algos/test_dqn_backends.py.)"""
     grab = Grab()
     summary, run_dir = train(tmp_path, algo="dqn", env="CartPole-v1", steps=700, callbacks=[grab],
                              nan_patience=10_000, learning_starts=100, log_every=100, buffer_size=1000,
-                             batch_size=32, hidden_sizes=(32,), env_kwargs={})
+                             batch_size=32, hidden_sizes=(32,), env_kwargs={}, dqn_backend="autograd")
     agent = grab.trainer.agent
     assert agent.nan_count == 0
     poison_loss(agent, updates=-1)

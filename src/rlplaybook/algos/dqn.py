@@ -11,6 +11,9 @@
 Variants, all config fields: dueling heads, prioritized replay (TD-error priorities, IS
 weights), NoisyNets (sigma0 = 0.4), Bootstrapped DQN (K heads on one body, Bernoulli(p)
 masks per transition, one head drives each episode), n-step returns, HER.
+
+Step 2's gradient step has two backends, chosen once per agent (`dqn_backend`): autograd, and
+for plain MLP Q-networks the same step in numpy with a hand-derived backward (algos/dqn_fast.py).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import torch
 import torch.nn.functional as F
 from gymnasium import spaces
 
+from rlplaybook.algos.dqn_fast import NumpyTDStep, use_fast_backend
 from rlplaybook.algos.off_policy import (
     FlatParameters,
     OffPolicyAgent,
@@ -72,6 +76,9 @@ class DQNConfig(OffPolicyConfig):
                                      min_exclusive=True)
     temperature_end: float = param(0.1, "final Boltzmann temperature (suggested: 0.1)", min=0.0,
                                    min_exclusive=True)
+    dqn_backend: Literal["auto", "autograd", "fast"] = param(
+        "auto", "TD step: autograd, or fast (numpy with a hand-derived backward, plain MLP "
+        "Q-networks; docs/off_policy.md); auto: fast where it supports the config")
 
 
 class DQN(OffPolicyAgent):
@@ -114,6 +121,9 @@ class DQN(OffPolicyAgent):
         self.active_head = self.rng.integers(0, self.n_heads, size=n_envs)
         # numpy mirror for acting (views of the parameters, built after FlatParameters moved them)
         self.numpy_q = NumpyQ(self.q_net) if NumpyQ.supports(self.q_net, obs_space) else None
+        # the TD step's backend, chosen here once (dqn_backend; dqn_fast.use_fast_backend says
+        # when the numpy step applies): NumpyTDStep, or None for autograd in learn()
+        self.fast_update = NumpyTDStep(self) if use_fast_backend(self) else None
 
     # ---- acting ---------------------------------------------------------------------
     def exploration_value(self) -> float:
@@ -175,6 +185,20 @@ class DQN(OffPolicyAgent):
     def learn(self, batch, record: bool) -> dict[str, torch.Tensor]:
         c = self.config
         self.optimizer.lr = anneal(c.lr_schedule, c.lr, 0.0, self.progress)
+        fast = self.fast_update is not None and self.fast_update.applies()
+        if fast:
+            terms = self.fast_update.step(batch, record)  # the same step in numpy (dqn_fast.py)
+        else:
+            terms = self.autograd_step(batch)
+        if self.gradient_steps % c.target_update_interval == 0:
+            polyak_update(self.optimizer.flat, self.target_params, c.tau)
+        if not record:
+            return {}
+        return {**self.td_metrics(**terms), "dqn/backend_fast": torch.tensor(float(fast))}
+
+    def autograd_step(self, batch) -> dict[str, Any]:
+        """Step 2's gradient step by autograd; returns what the metrics are computed from."""
+        c = self.config
         if c.noisy:
             self.q_net.reset_noise()
             self.target_net.reset_noise()
@@ -201,22 +225,23 @@ class DQN(OffPolicyAgent):
         penalty, penalty_stats = self.q_penalty(batch, q_all, q)
         self.step_optimizer(self.optimizer, loss + penalty)
         self.set_priorities(batch, td_error.detach().mean(1))
-        if self.gradient_steps % c.target_update_interval == 0:
-            polyak_update(self.optimizer.flat, self.target_params, c.tau)
-        if not record:
-            return {}
-        with torch.no_grad():
-            stats = {
-                "dqn/loss": loss.detach(),
-                "dqn/q_mean": q.mean(),
-                "dqn/q_max": q_all.max(2).values.mean(),
-                "dqn/target_mean": target.mean(),
-                "dqn/td_error_abs": td_error.abs().mean(),
-                f"dqn/{self.exploration_key}": torch.tensor(self.exploration_value()),
-            }
-            if self.n_heads > 1:  # spread of the heads' Q(s, a): the ensemble's uncertainty
-                stats["dqn/head_q_std"] = q.std(1).mean()
-        return {**stats, **penalty_stats}
+        return {"loss": loss.detach(), "q_all": q_all.detach(), "q": q.detach(), "target": target,
+                "extra": penalty_stats}
+
+    def td_metrics(self, loss: torch.Tensor, q_all: torch.Tensor, q: torch.Tensor, target: torch.Tensor,
+                   extra: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The logged metrics of one step: Q(s, .) [B, K, A], Q(s, a) and y [B, K]."""
+        stats = {
+            "dqn/loss": loss,
+            "dqn/q_mean": q.mean(),
+            "dqn/q_max": q_all.max(2).values.mean(),
+            "dqn/target_mean": target.mean(),
+            "dqn/td_error_abs": (q - target).abs().mean(),
+            f"dqn/{self.exploration_key}": torch.tensor(self.exploration_value()),
+        }
+        if self.n_heads > 1:  # spread of the heads' Q(s, a): the ensemble's uncertainty
+            stats["dqn/head_q_std"] = q.std(1).mean()
+        return {**stats, **extra}
 
     def q_penalty(self, batch, q_all: torch.Tensor, q: torch.Tensor) -> tuple[Any, dict[str, torch.Tensor]]:
         """A term added to the TD loss on Q(s, .) [B, K, A] and Q(s, a) [B, K], with its

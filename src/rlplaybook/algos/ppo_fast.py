@@ -24,7 +24,6 @@ a non-default value on both backends, or checks that the field is in FAST_UNSUPP
 """
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Iterator
 from typing import NamedTuple
 
@@ -33,7 +32,7 @@ from torch import Tensor, nn
 
 from rlplaybook.algos.ppo import PPOLoss, epoch_kl, loss_metrics, ppo_loss
 from rlplaybook.buffers.rollout import RolloutBatch
-from rlplaybook.core.errors import ConfigError
+from rlplaybook.core.config import off_default, takes_fast_backend
 from rlplaybook.core.returns import normalize_advantages
 from rlplaybook.nets.distributions import Categorical, DiagGaussian
 from rlplaybook.nets.fast_act import plain_mlp_unsupported
@@ -63,13 +62,9 @@ FAST_UNSUPPORTED = frozenset({
 def fast_backend_unsupported(config, policy, optimizer=None) -> str | None:
     """Why the fast backend cannot compute `PPO.learn`'s update for this config, policy
     (ActorCritic) and optimizer; None: it can. The one list of its limits."""
-    fields = {f.name: f for f in dataclasses.fields(config)}
-    for name in sorted(FAST_UNSUPPORTED):
-        value, field = getattr(config, name), fields[name]
-        default = field.default if field.default_factory is dataclasses.MISSING else field.default_factory()
-        if value != default:
-            shown = str(value).lower() if isinstance(value, bool) else value
-            return f"{name}={shown} (autograd only)"
+    reason = off_default(config, FAST_UNSUPPORTED)
+    if reason is not None:
+        return reason
     reason = plain_mlp_unsupported(policy, BACKWARD_ACTIVATIONS)  # what the closed form covers
     if reason is not None:
         return reason
@@ -93,14 +88,8 @@ def use_fast_backend(agent) -> bool:
     """The backend choice, made only here: ppo_backend=autograd never takes the fast backend,
     fast always does (a ConfigError naming the reason where it cannot), auto does wherever
     `fast_backend_unsupported` finds no reason."""
-    c = agent.config
-    if c.ppo_backend == "autograd":
-        return False
-    reason = fast_backend_unsupported(c, agent.net, agent.optimizer)
-    if reason is not None and c.ppo_backend == "fast":
-        raise ConfigError(f"ppo_backend=fast cannot compute this update: {reason} "
-                          "(allowed: ppo_backend=auto, autograd)")
-    return reason is None
+    reason = fast_backend_unsupported(agent.config, agent.net, agent.optimizer)
+    return takes_fast_backend("ppo_backend", agent.config.ppo_backend, reason)
 
 
 class Linear(NamedTuple):

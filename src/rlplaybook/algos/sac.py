@@ -10,6 +10,9 @@ Per gradient step, on a replay batch:
    alpha clamped to [alpha_min, alpha_max] (so it can neither vanish nor explode)
 4. Polyak-average the target critics with rate tau.
 
+Steps 1-3 have two backends, chosen once per agent (`sac_backend`): autograd, and for MLP
+actors and critics the same step in numpy with hand-derived backward passes (algos/sac_fast.py).
+
 SAC-Lagrangian (cost_critic=true, with the constraint's cost_limit): one more critic, a single
 Q_C(s, a) of the discounted cost c_t from info["cost"], trained on
        y_C = c + gamma (1 - terminated) Q_C_target(s', a')
@@ -23,7 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -37,6 +40,7 @@ from rlplaybook.algos.off_policy import (
     make_adam,
     polyak_update,
 )
+from rlplaybook.algos.sac_fast import NumpySACStep, use_fast_backend
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError
 from rlplaybook.core.spaces import UnitBox
@@ -55,6 +59,9 @@ class SACConfig(OffPolicyConfig):
     alpha_max: float = param(10.0, "upper clamp of alpha (against exploding noise)", min=0.0,
                              min_exclusive=True)
     cost_critic: bool = param(False, "SAC-Lagrangian: a cost Q critic, actor loss + lambda Q_C (cost_limit)")
+    sac_backend: Literal["auto", "autograd", "fast"] = param(
+        "auto", "gradient step: autograd, or fast (numpy with hand-derived backward passes, MLP "
+        "actor and critics; docs/off_policy.md); auto: fast where it supports the config")
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -118,6 +125,9 @@ class SAC(OffPolicyAgent):
             self.cost_q_optimizer = make_adam(self.cost_q, lr=config.lr)
             self.cost_q_target_params = FlatParameters(self.cost_q_target)
             self.checkpointed = (*self.checkpointed, "cost_q", "cost_q_target", "cost_q_optimizer")
+        # the gradient step's backend, chosen here once (sac_backend; sac_fast.use_fast_backend
+        # says when the numpy step applies): NumpySACStep, or None for autograd in learn()
+        self.fast_update = NumpySACStep(self) if use_fast_backend(self) else None
 
     def bind_cost_multiplier(self, multiplier: Any) -> None:
         """The constraint's multiplier (None: lambda = 0), read by every actor step."""
@@ -160,6 +170,22 @@ class SAC(OffPolicyAgent):
 
     def learn(self, batch, record: bool) -> dict[str, torch.Tensor]:
         c = self.config
+        fast = self.fast_update is not None and self.fast_update.applies()
+        if fast:
+            terms = self.fast_update.step(batch, record)  # the same step in numpy (sac_fast.py)
+        else:
+            terms = self.autograd_step(batch)
+        if self.gradient_steps % c.target_update_interval == 0:
+            polyak_update(self.critic_optimizer.flat, self.critic_target_params, c.tau)
+            if self.cost_q is not None:
+                polyak_update(self.cost_q_optimizer.flat, self.cost_q_target_params, c.tau)
+        if not record:
+            return {}
+        return {**self.step_metrics(**terms), "sac/backend_fast": torch.tensor(float(fast))}
+
+    def autograd_step(self, batch) -> dict[str, Any]:
+        """Steps 1-3 by autograd; returns what the metrics are computed from."""
+        c = self.config
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():
             next_value, next_action = self.bootstrap(batch.next_obs, alpha)
@@ -169,6 +195,7 @@ class SAC(OffPolicyAgent):
         critic_losses = (batch.weights * td_error.pow(2)).mean(1)
         self.step_optimizer(self.critic_optimizer, critic_losses.sum())
         self.set_priorities(batch, td_error.detach().mean(0))
+        extra = {}
         if self.cost_q is not None:  # y_C = c + gamma (1 - terminated) Q_C_target(s', a')
             with torch.no_grad():
                 cost_target = batch.extras["cost"] + batch.discounts * self.cost_q_target(
@@ -176,6 +203,7 @@ class SAC(OffPolicyAgent):
             q_c = self.cost_q(batch.obs, batch.actions)[0]
             cost_loss = (batch.weights * (q_c - cost_target).pow(2)).mean()
             self.step_optimizer(self.cost_q_optimizer, cost_loss)
+            extra = {"sac/cost_critic_loss": cost_loss.detach(), "sac/cost_q_mean": q_c.detach().mean()}
 
         dist = self.actor(batch.obs)
         action, log_prob = dist.rsample_with_log_prob()
@@ -196,23 +224,22 @@ class SAC(OffPolicyAgent):
             self.step_optimizer(self.alpha_optimizer, alpha_loss)
             with torch.no_grad():
                 self.log_alpha.clamp_(*self.log_alpha_range)
-        if self.gradient_steps % c.target_update_interval == 0:
-            polyak_update(self.critic_optimizer.flat, self.critic_target_params, c.tau)
-            if self.cost_q is not None:
-                polyak_update(self.cost_q_optimizer.flat, self.cost_q_target_params, c.tau)
-        if not record:
-            return {}
-        with torch.no_grad():
-            cost_stats = {} if self.cost_q is None else {
-                "sac/cost_critic_loss": cost_loss.detach(), "sac/cost_q_mean": q_c.detach().mean()}
-            return {
-                **cost_stats,
-                "sac/actor_loss": actor_loss.detach(),
-                "sac/critic1_loss": critic_losses[0].detach(),
-                "sac/critic2_loss": critic_losses[1].detach(),
-                "sac/alpha": alpha,
-                "sac/policy_entropy": -log_prob.detach().mean(),
-                "sac/policy_std_mean": dist.normal.std.mean(),
-                "sac/q_mean": q.mean(),
-                "sac/target_entropy": torch.tensor(self.target_entropy),
-            }
+        return {"actor_loss": actor_loss.detach(), "critic_losses": critic_losses.detach(), "alpha": alpha,
+                "log_prob": log_prob.detach(), "std": dist.normal.std.detach(), "q": q.detach(),
+                "extra": extra}
+
+    def step_metrics(self, actor_loss: torch.Tensor, critic_losses: torch.Tensor, alpha: torch.Tensor,
+                     log_prob: torch.Tensor, std: torch.Tensor, q: torch.Tensor,
+                     extra: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The logged metrics of one step (log_prob and std of the actor's draw on s)."""
+        return {
+            **extra,
+            "sac/actor_loss": actor_loss,
+            "sac/critic1_loss": critic_losses[0],
+            "sac/critic2_loss": critic_losses[1],
+            "sac/alpha": alpha,
+            "sac/policy_entropy": -log_prob.mean(),
+            "sac/policy_std_mean": std.mean(),
+            "sac/q_mean": q.mean(),
+            "sac/target_entropy": torch.tensor(self.target_entropy),
+        }

@@ -283,3 +283,30 @@ def describe(cfg_cls: type) -> list[tuple[str, str, str, str]]:
             rng = " " + range_text(meta)
         rows.append((f.name, type_name(types_[f.name]), repr(default), meta.get("help", "") + rng))
     return rows
+
+
+# ---- gradient backends (ppo_backend, dqn_backend, sac_backend) --------------------------------
+def off_default(config: Any, names: Iterable[str]) -> str | None:
+    """'name=value (autograd only)' for the first of `names` (sorted) whose value is not its
+    field's default, else None: why a hand-derived backend that leaves those fields to
+    autograd cannot take this config."""
+    fields = {f.name: f for f in dataclasses.fields(config)}
+    for name in sorted(names):
+        value, field = getattr(config, name), fields[name]
+        default = field.default if field.default_factory is dataclasses.MISSING else field.default_factory()
+        if value != default:
+            shown = str(value).lower() if isinstance(value, bool) else value
+            return f"{name}={shown} (autograd only)"
+    return None
+
+
+def takes_fast_backend(selector: str, choice: str, reason: str | None) -> bool:
+    """The one rule of every `*_backend` field: autograd never takes the fast backend, fast
+    always does (a ConfigError naming `reason` where it cannot), auto wherever there is no
+    reason."""
+    if choice == "autograd":
+        return False
+    if reason is not None and choice == "fast":
+        raise ConfigError(f"{selector}=fast cannot compute this update: {reason} "
+                          f"(allowed: {selector}=auto, autograd)")
+    return reason is None

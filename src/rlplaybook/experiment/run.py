@@ -28,6 +28,7 @@ from rlplaybook.algos.registry import get_algorithm
 from rlplaybook.core.agent import innermost
 from rlplaybook.core.config import apply_overrides, fields_of, load_yaml, safe_yaml, to_dict, validate
 from rlplaybook.core.errors import CheckpointError, ConfigError, unknown
+from rlplaybook.core.threads import set_threads
 from rlplaybook.envs.make import check_env_id, check_vectorization, make_env, make_vec_env
 from rlplaybook.envs.sources import (
     bind_env,
@@ -297,7 +298,7 @@ def build_agent(spec: RunSpec, extensions: Sequence[Any] | None = None, dataset:
             check_dataset_spaces(str(replay_dataset_id(spec)), probe.observation_space, probe.action_space,
                                  None, None, spec.env)
         # thread count first: initialisation results depend on it, not only speed
-        torch.set_num_threads(spec.trainer.torch_threads)
+        set_threads(spec.trainer.torch_threads)
         torch.manual_seed(spec.trainer.seed)
         np.random.seed(spec.trainer.seed % 2**32)
         random.seed(spec.trainer.seed)  # checkpointed with the others, so resume is exact

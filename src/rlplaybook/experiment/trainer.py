@@ -23,6 +23,7 @@ import torch
 from rlplaybook.core.agent import Agent, innermost
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import EnvError
+from rlplaybook.core.threads import set_threads
 from rlplaybook.experiment.callbacks import Callback
 from rlplaybook.experiment.checkpoint import (
     checkpoint_files,
@@ -80,7 +81,8 @@ class TrainerConfig:
     tensorboard: bool = param(True, "also write TensorBoard event files to tb/")
     progress: Literal["auto", "on", "off"] = param("auto", "live progress bar (auto: on a tty)")
     # bounded: OpenMP allocates per thread up front, and 2**31 of them abort the process
-    torch_threads: int = param(1, "torch intra-op threads (1 is fastest for small nets)", min=1, max=1024)
+    torch_threads: int = param(1, "torch intra-op threads and numpy BLAS threads (1 is fastest for "
+                               "small nets)", min=1, max=1024)
     step_timeout: float = param(300.0, "seconds an async env worker may take for one step, and a "
                                 "sync env step after SIGINT/SIGTERM, before the run stops with an "
                                 "error", min=0.0, min_exclusive=True)
@@ -162,7 +164,7 @@ class Trainer:
 
     def _train(self) -> dict[str, Any]:
         cfg, agent, collector = self.config, self.agent, self.collector
-        torch.set_num_threads(cfg.torch_threads)
+        set_threads(cfg.torch_threads)
         per_episode = getattr(agent, "per_episode_logging", False)
         self._start = time.perf_counter()
         self._steps_at_start = self.steps

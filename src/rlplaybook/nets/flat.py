@@ -12,6 +12,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -55,6 +56,7 @@ class FlatAdam:
         self.exp_avg = torch.zeros_like(flat.data)
         self.exp_avg_sq = torch.zeros_like(flat.data)
         self.step_count = torch.zeros(())
+        self._numpy: tuple[np.ndarray, ...] | None = None  # numpy_step's views, made on first use
 
     def zero_grad(self) -> None:
         self.flat.grad.zero_()
@@ -91,6 +93,38 @@ class FlatAdam:
         self.exp_avg_sq.mul_(beta2).addcmul_(self.flat.grad, self.flat.grad, value=1.0 - beta2)
         denom = (self.exp_avg_sq.sqrt() / math.sqrt(1.0 - beta2 ** t)).add_(self.eps)
         self.flat.data.addcdiv_(self.exp_avg, denom, value=-self.lr / (1.0 - beta1 ** t))
+
+    def numpy_step(self, grad_norm: float, max_grad_norm: float = 0.0) -> bool:
+        """`step_if_finite` for a gradient already written into the flat grad by numpy code
+        (algos/dqn_fast.py), with its global norm: skip when it is not finite, else clip and
+        take the fallback formula's step on numpy views of the same tensors (no torch op,
+        no allocation). False when skipped."""
+        if not math.isfinite(grad_norm):
+            return False
+        if self._numpy is None:  # views: every tensor here is updated in place, never replaced
+            self._numpy = (self.flat.data.numpy(), self.flat.grad.numpy(), self.exp_avg.numpy(),
+                           self.exp_avg_sq.numpy(), self.step_count.numpy(),
+                           np.empty(self.flat.data.shape, dtype=np.float32))
+        data, grad, exp_avg, exp_avg_sq, step, scratch = self._numpy
+        if max_grad_norm > 0:
+            grad *= min(1.0, max_grad_norm / (grad_norm + 1e-6))
+        beta1, beta2 = self.betas
+        step += 1
+        t = float(step)
+        np.subtract(grad, exp_avg, out=scratch)  # exp_avg.lerp_(grad, 1 - beta1)
+        scratch *= 1.0 - beta1
+        exp_avg += scratch
+        exp_avg_sq *= beta2
+        np.multiply(grad, grad, out=scratch)
+        scratch *= 1.0 - beta2
+        exp_avg_sq += scratch
+        np.sqrt(exp_avg_sq, out=scratch)
+        scratch /= math.sqrt(1.0 - beta2 ** t)
+        scratch += self.eps
+        np.divide(exp_avg, scratch, out=scratch)
+        scratch *= self.lr / (1.0 - beta1 ** t)
+        data -= scratch
+        return True
 
     def state_dict(self) -> dict[str, Any]:
         return {"exp_avg": self.exp_avg.clone(), "exp_avg_sq": self.exp_avg_sq.clone(),
