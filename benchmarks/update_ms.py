@@ -1,8 +1,9 @@
-"""Milliseconds per gradient step of SAC and DQN: our two backends (numpy `fast`, `autograd`)
+"""Milliseconds per gradient step of SAC, TD3 and DQN: our two backends (numpy `fast`, `autograd`)
 against Stable-Baselines3 2.9.2 (issue 17 item 4; docs/off_policy.md, docs/performance.md).
 
 SAC: Pendulum-v1 spaces, a replay of 10,000 random transitions, batch 256, twin critics,
-learned temperature, a target update every step. DQN: CartPole-v1 spaces, 10,000 random
+learned temperature, a target update every step. TD3: the same replay, batch 256, policy
+delay 2 (so an actor step every other step). DQN: CartPole-v1 spaces, 10,000 random
 transitions, batch 64, RL-Zoo's settings otherwise (double_q off and 1-step targets on our
 side, as SB3's DQN is plain). Networks 64x64 and 256x256 (RL-Zoo's size for both). One thread
 for torch and numpy's BLAS on every side. The timed part is `updates` gradient steps, replay
@@ -28,8 +29,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 SB3_PYTHON = os.path.join(HERE, ".venv-sb3", "bin", "python")
 RESULTS = os.path.join(HERE, "results", "update_ms.json")
 FILL, WARMUP = 10_000, 50
-BATCH = {"sac": 256, "dqn": 64}
-ENV = {"sac": "Pendulum-v1", "dqn": "CartPole-v1"}
+BATCH = {"sac": 256, "td3": 256, "dqn": 64}
+ENV = {"sac": "Pendulum-v1", "td3": "Pendulum-v1", "dqn": "CartPole-v1"}
 SIDES = ("fast", "autograd", "sb3")
 ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -39,11 +40,11 @@ def random_transitions(algo: str, n: int):
     import numpy as np
 
     rng = np.random.default_rng(0)
-    dim = 3 if algo == "sac" else 4
+    continuous = algo != "dqn"
+    dim = 3 if continuous else 4
     for _ in range(n):
         obs = rng.uniform(-1, 1, (1, dim)).astype(np.float32)
-        action = (rng.uniform(-2, 2, (1, 1)).astype(np.float32) if algo == "sac"
-                  else rng.integers(0, 2, size=1))
+        action = rng.uniform(-2, 2, (1, 1)).astype(np.float32) if continuous else rng.integers(0, 2, size=1)
         yield obs, action, rng.normal(size=1), rng.uniform(-1, 1, (1, dim)).astype(np.float32)
 
 
@@ -71,6 +72,12 @@ def ours(algo: str, hidden: int, updates: int, backend: str) -> float:
         config = SACConfig(hidden_sizes=(hidden, hidden), batch_size=BATCH[algo], learning_starts=0,
                            buffer_size=FILL, sac_backend=backend)
         agent = SAC(config, env.observation_space, env.action_space, 1, 0)
+    elif algo == "td3":
+        from rlplaybook.algos.td3 import TD3, TD3Config
+
+        config = TD3Config(hidden_sizes=(hidden, hidden), batch_size=BATCH[algo], learning_starts=0,
+                           buffer_size=FILL, td3_backend=backend)
+        agent = TD3(config, env.observation_space, env.action_space, 1, 0)
     else:
         from rlplaybook.algos.dqn import DQN, DQNConfig
 
@@ -93,6 +100,7 @@ def sb3(algo: str, hidden: int, updates: int, backend: str) -> float:
     import torch
     from stable_baselines3 import DQN as SB3DQN
     from stable_baselines3 import SAC as SB3SAC
+    from stable_baselines3 import TD3 as SB3TD3
     from stable_baselines3.common.logger import configure
 
     torch.set_num_threads(1)
@@ -101,10 +109,12 @@ def sb3(algo: str, hidden: int, updates: int, backend: str) -> float:
                   policy_kwargs={"net_arch": [hidden, hidden]})
     if algo == "sac":
         model = SB3SAC("MlpPolicy", env, **kwargs)
+    elif algo == "td3":
+        model = SB3TD3("MlpPolicy", env, **kwargs)
     else:
         model = SB3DQN("MlpPolicy", env, learning_rate=2.3e-3, target_update_interval=10, **kwargs)
     for obs, action, reward, next_obs in random_transitions(algo, FILL):
-        stored = action / 2.0 if algo == "sac" else action[:, None]  # SB3 stores SAC actions in [-1, 1]
+        stored = action / 2.0 if algo != "dqn" else action[:, None]  # SB3 stores Box actions in [-1, 1]
         model.replay_buffer.add(obs, next_obs, stored, reward, np.zeros(1, bool), [{}])
     model._logger = configure(None, [])
     model._setup_learn(1, None)
@@ -119,7 +129,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--updates", type=int, default=500)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--algos", nargs="+", default=["sac", "dqn"], choices=["sac", "dqn"])
+    parser.add_argument("--algos", nargs="+", default=["sac", "td3", "dqn"], choices=["sac", "td3", "dqn"])
     parser.add_argument("--side", choices=SIDES, help=argparse.SUPPRESS)
     parser.add_argument("--algo", help=argparse.SUPPRESS)
     parser.add_argument("--hidden", type=int, help=argparse.SUPPRESS)

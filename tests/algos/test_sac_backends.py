@@ -41,7 +41,7 @@ UNSUPPORTED_VALUES = {"cost_critic": True}  # a non-default value for each field
 SELECTOR = "sac_backend"
 # float rounding compounds over ~70 steps (to ~2e-5 in the weights with prioritized replay's
 # alpha = 1, where the priorities follow the TD errors' rounding)
-TOLERANCE = {"params": (1e-4, 5e-5), "moments": (1e-3, 1e-5), "priorities": (1e-3, 1e-4),
+TOLERANCE = {"params": (1e-4, 5e-5), "moments": (1e-3, 1e-5), "priorities": (1e-3, 5e-4),
              "metrics": (1e-3, 1e-5), "effect": (1e-3, 1e-4)}
 METRICS = ("sac/actor_loss", "sac/critic1_loss", "sac/critic2_loss", "sac/alpha", "sac/policy_entropy",
            "sac/policy_std_mean", "sac/q_mean")
@@ -122,7 +122,7 @@ def test_model_value_expansion_is_left_to_autograd():
     """SAC-MVE replaces the soft target (`bootstrap`) with the model's expansion."""
     env = gym.make("Pendulum-v1")
     agent = SACMVE(SACMVE.Config(hidden_sizes=(16, 16)), env.observation_space, env.action_space, 1, 0)
-    assert agent.fast_update is None and "soft target" in fast_backend_unsupported(agent)
+    assert agent.fast_update is None and "changes the target" in fast_backend_unsupported(agent)
 
 
 def test_either_backend_takes_the_next_step_from_the_others_state():

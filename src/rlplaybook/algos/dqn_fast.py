@@ -29,8 +29,11 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
+from rlplaybook.algos.numpy_step import NumpyStep, check_written
 from rlplaybook.core.config import off_default, takes_fast_backend
+from rlplaybook.nets.numpy_mlp import NumpyLinears
 from rlplaybook.nets.q_networks import NumpyQ
 
 # DQNConfig fields this backend does not implement: any value but the field's default leaves
@@ -65,53 +68,35 @@ def use_fast_backend(agent) -> bool:
     return takes_fast_backend("dqn_backend", agent.config.dqn_backend, fast_backend_unsupported(agent))
 
 
-class NumpyTDStep:
+class NumpyTDStep(NumpyStep):
     """One TD gradient step of a DQN agent `use_fast_backend` chose, in numpy."""
 
-    def __init__(self, agent) -> None:
-        self.agent = agent
-        self._build()
+    unsupported = staticmethod(fast_backend_unsupported)
 
-    def _build(self) -> None:
+    def _build(self) -> list[nn.Module]:
         agent = self.agent
-        net = agent.q_net
-        self.online, self.target = NumpyQ(net), NumpyQ(agent.target_net)
-        linears = [lin for lin, _norm, _act in net.encoder.trunk.plan] + [net.advantage]
-        # (W [out, in], dL/dW, dL/db) per layer, body then head: views of the flat tensors
-        self.layers = [(lin.weight.detach().numpy(), lin.weight.grad.numpy(), lin.bias.grad.numpy())
-                       for lin in linears]
-        if sum(lin.weight.numel() + lin.bias.numel() for lin in linears) != agent.optimizer.flat.grad.numel():
-            raise RuntimeError("the Q-network has parameters outside its body and head")
-        self.flat_grad = agent.optimizer.flat.grad.numpy()
-        self.relu = self.online.relu
-        self.params = list(net.parameters()) + list(agent.target_net.parameters())
-        self.ptrs = [p.data_ptr() for p in self.params]
-
-    def applies(self) -> bool:
-        """Whether this step can run: the parameters still live where the views point, or
-        their storage moved and the backend still applies (then the views are taken again)."""
-        if [p.data_ptr() for p in self.params] == self.ptrs:
-            return True
-        if fast_backend_unsupported(self.agent) is not None:  # e.g. .double()
-            return False
-        self._build()
-        return True
+        activation = agent.q_net.encoder.trunk.activation
+        self.online = NumpyLinears(q_linears(agent.q_net), activation)
+        self.target = NumpyLinears(q_linears(agent.target_net), activation, grads=False)
+        check_written((agent.q_net, agent.optimizer))
+        return [agent.q_net, agent.target_net]
 
     def step(self, batch, record: bool) -> dict[str, torch.Tensor] | None:
         """The TD step on `batch` (a ReplayBatch); with `record`, the tensors the agent's
         metrics are computed from (as `DQN.autograd_step` returns them)."""
         agent, config = self.agent, self.agent.config
-        obs, next_obs = batch.obs.numpy(), batch.next_obs.numpy()
+        obs = np.asarray(batch.obs.numpy(), dtype=np.float32)
+        next_obs = np.asarray(batch.next_obs.numpy(), dtype=np.float32)
         actions = batch.actions.numpy().astype(np.intp, copy=False)
         rewards, discounts = batch.rewards.numpy(), batch.discounts.numpy()
         weights = batch.weights.numpy()
         rows = np.arange(len(actions))
 
-        outs = self.online.layer_outputs(obs)
+        outs = self.online.forward(obs)
         q_all = outs[-1]  # Q(s, .) [B, A]
-        next_target = self.target.layer_outputs(next_obs)[-1]
+        next_target = self.target.forward(next_obs)[-1]
         if config.double_q:  # Double DQN: online argmax, target evaluation
-            next_q = next_target[rows, self.online.layer_outputs(next_obs)[-1].argmax(1)]
+            next_q = next_target[rows, self.online.forward(next_obs)[-1].argmax(1)]
         else:
             next_q = next_target.max(1)
         target = rewards + discounts * next_q
@@ -121,21 +106,8 @@ class NumpyTDStep:
         # dL/dQ(s, .): w clip(td, -1, 1) / B at the taken action (Huber's derivative), 0 elsewhere
         grad = np.zeros_like(q_all)
         grad[rows, actions] = np.clip(td_error, -1.0, 1.0) * weights / len(actions)
-        for k in reversed(range(len(self.layers))):
-            weight, grad_weight, grad_bias = self.layers[k]
-            np.matmul(grad.T, outs[k], out=grad_weight)
-            grad.sum(0, out=grad_bias)
-            if k == 0:
-                break
-            grad = grad @ weight  # d/dx of x W^T + b
-            y = outs[k]
-            if self.relu:
-                grad *= y > 0
-            else:
-                grad *= 1.0 - y * y
-        norm = float(np.sqrt(np.dot(self.flat_grad, self.flat_grad)))
-        if not agent.optimizer.numpy_step(norm, config.max_grad_norm):
-            agent.nan_count += 1  # a NaN/inf gradient: skipped and counted, not applied
+        self.online.backward(outs, grad)
+        agent.step_numpy_optimizer(agent.optimizer)
         agent.set_priorities(batch, torch.from_numpy(td_error))
         if not record:
             return None
@@ -145,3 +117,8 @@ class NumpyTDStep:
         return {"loss": torch.tensor(float(np.mean(weights * huber)), dtype=torch.float32),
                 "q_all": as_tensor(q_all)[:, None], "q": as_tensor(q)[:, None],
                 "target": as_tensor(target)[:, None], "extra": {}}
+
+
+def q_linears(net) -> list[nn.Linear]:
+    """A plain QNetwork's layers: its body's linears, then its (one) head."""
+    return net.encoder.trunk.linears + [net.advantage]

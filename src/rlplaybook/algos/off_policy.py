@@ -289,6 +289,12 @@ class OffPolicyAgent(AgentBase):
         if not optimizer.step_if_finite(loss, self.config.max_grad_norm):
             self.nan_count += 1  # a NaN/inf gradient: skipped and counted, not applied
 
+    def step_numpy_optimizer(self, optimizer: FlatAdam) -> None:
+        """`step_optimizer` for a gradient the numpy backends wrote into the flat gradient."""
+        grad = optimizer.flat.grad.numpy()
+        if not optimizer.numpy_step(float(np.sqrt(np.dot(grad, grad))), self.config.max_grad_norm):
+            self.nan_count += 1
+
     def optimizers(self) -> dict[str, FlatAdam | torch.optim.Optimizer]:
         """The checkpointed optimizers (each subclass lists its own there; MBPO's model
         optimizer and SAC's cost critic's included)."""

@@ -143,6 +143,8 @@ class SAC(OffPolicyAgent):
     # ---- acting ---------------------------------------------------------------------
     @torch.no_grad()
     def policy(self, obs, deterministic: bool) -> np.ndarray:
+        if self.fast_update is not None and self.fast_update.applies():  # numpy: a few us, not ~0.2 ms
+            return self.box.to_env(self.fast_update.act(obs, deterministic))
         dist = self.actor(self.to_tensor(obs))
         unit = dist.mode() if deterministic else dist.sample()
         return self.box.to_env(unit.numpy())

@@ -8,12 +8,15 @@ Per gradient step, on a replay batch:
 3. Delayed policy updates: every policy_delay steps, maximise Q_1(s, mu(s)) and
    Polyak-average actor and critic targets.
 Exploration adds N(0, action_noise) to mu(s) while training.
+
+Steps 1-3 have two backends, chosen once per agent (`td3_backend`): autograd, and for MLP
+actors and critics the same step in numpy with hand-derived backward passes (algos/td3_fast.py).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -26,6 +29,7 @@ from rlplaybook.algos.off_policy import (
     make_adam,
     polyak_update,
 )
+from rlplaybook.algos.td3_fast import NumpyTD3Step, use_fast_backend
 from rlplaybook.core.config import param
 from rlplaybook.core.spaces import UnitBox
 from rlplaybook.nets.q_networks import DeterministicActor, twin_q_with_target
@@ -39,6 +43,9 @@ class TD3Config(OffPolicyConfig):
     action_noise: float = param(0.1, "exploration noise std (fraction of the action half-range)", min=0.0)
     target_policy_noise: float = param(0.2, "target smoothing noise std sigma~", min=0.0)
     target_noise_clip: float = param(0.5, "clip of the target smoothing noise c", min=0.0)
+    td3_backend: Literal["auto", "autograd", "fast"] = param(
+        "auto", "gradient step: autograd, or fast (numpy with hand-derived backward passes, MLP "
+        "actor and critics; docs/off_policy.md); auto: fast where it supports the config")
 
 
 def build_td3_networks(agent: Any, obs_space, action_dim: int, config) -> None:
@@ -77,11 +84,17 @@ class TD3(OffPolicyAgent):
         self.box = UnitBox(action_space)
         build_td3_networks(self, obs_space, action_space.shape[0], config)
         self._actor_loss: torch.Tensor | None = None  # from the latest delayed actor update
+        # the gradient step's backend, chosen here once (td3_backend; td3_fast.use_fast_backend
+        # says when the numpy step applies): NumpyTD3Step, or None for autograd in learn()
+        self.fast_update = NumpyTD3Step(self) if use_fast_backend(self) else None
 
     # ---- acting ---------------------------------------------------------------------
     @torch.no_grad()
     def policy(self, obs, deterministic: bool) -> np.ndarray:
-        unit = self.actor(self.to_tensor(obs)).numpy()
+        if self.fast_update is not None and self.fast_update.applies():  # numpy: a few us, not ~0.1 ms
+            unit = self.fast_update.act(obs)
+        else:
+            unit = self.actor(self.to_tensor(obs)).numpy()
         if not deterministic:  # Gaussian exploration noise
             unit = np.clip(unit + self.config.action_noise * self.rng.standard_normal(unit.shape), -1, 1)
         return self.box.to_env(unit)
@@ -113,6 +126,32 @@ class TD3(OffPolicyAgent):
 
     def learn(self, batch, record: bool) -> dict[str, torch.Tensor]:
         c = self.config
+        update_actor = self.gradient_steps % c.policy_delay == 0  # delayed policy and target updates
+        fast = self.fast_update is not None and self.fast_update.applies()
+        if fast:
+            terms = self.fast_update.step(batch, update_actor)  # the same step in numpy (td3_fast.py)
+        else:
+            terms = self.autograd_step(batch, update_actor)
+        if update_actor:
+            polyak_update(self.actor_optimizer.flat, self.actor_target_params, c.tau)
+            polyak_update(self.critic_optimizer.flat, self.critic_target_params, c.tau)
+            self._actor_loss = terms["actor_loss"]
+        if not record:
+            return {}
+        actor_stats = {} if self._actor_loss is None else {"td3/actor_loss": self._actor_loss}
+        q, target = terms["q"], terms["target"]
+        return {
+            **actor_stats,
+            "td3/critic1_loss": (batch.weights * (q[0] - target).pow(2)).mean(),
+            "td3/critic2_loss": (batch.weights * (q[1] - target).pow(2)).mean(),
+            "td3/q_mean": q.mean(),
+            "td3/target_mean": target.mean(),
+            "td3/backend_fast": torch.tensor(float(fast)),
+        }
+
+    def autograd_step(self, batch, update_actor: bool) -> dict[str, torch.Tensor | None]:
+        """Steps 1-3 by autograd (the actor where `update_actor`); returns what the metrics are
+        computed from."""
         with torch.no_grad():
             # clipped double-Q target y = r + gamma (1 - terminated) min_j Q_target_j(s', a')
             target = batch.rewards + batch.discounts * self.bootstrap(batch.next_obs)[0]
@@ -121,22 +160,11 @@ class TD3(OffPolicyAgent):
         critic_losses = (batch.weights * td_error.pow(2)).mean(1)
         self.step_optimizer(self.critic_optimizer, critic_losses.sum())
         self.set_priorities(batch, td_error.detach().mean(0))
-
-        if self.gradient_steps % c.policy_delay == 0:  # delayed policy and target updates
+        actor_loss = None
+        if update_actor:
             self.critic.requires_grad_(False)
             actor_loss = -self.critic(batch.obs, self.actor(batch.obs))[0].mean()  # max Q_1(s, mu(s))
             self.critic.requires_grad_(True)
             self.step_optimizer(self.actor_optimizer, actor_loss)
-            polyak_update(self.actor_optimizer.flat, self.actor_target_params, c.tau)
-            polyak_update(self.critic_optimizer.flat, self.critic_target_params, c.tau)
-            self._actor_loss = actor_loss.detach()
-        if not record:
-            return {}
-        actor_stats = {} if self._actor_loss is None else {"td3/actor_loss": self._actor_loss}
-        return {
-            **actor_stats,
-            "td3/critic1_loss": critic_losses[0].detach(),
-            "td3/critic2_loss": critic_losses[1].detach(),
-            "td3/q_mean": q.detach().mean(),
-            "td3/target_mean": target.mean(),
-        }
+            actor_loss = actor_loss.detach()
+        return {"q": q.detach(), "target": target, "actor_loss": actor_loss}

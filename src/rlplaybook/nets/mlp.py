@@ -94,6 +94,10 @@ class MLP(nn.Sequential):
         self.in_dim, self.out_dim = in_dim, width
         self.activation, self.layer_norm = activation, layer_norm
 
+    @property
+    def linears(self) -> list[nn.Linear]:
+        return [linear for linear, _norm, _act in self.plan]
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for linear, norm, act in self.plan:
             x = F.linear(x, linear.weight, linear.bias)

@@ -130,7 +130,7 @@ class NumpyQ:
     def __init__(self, net: QNetwork) -> None:
         self.net = net
         self.hidden = [(lin.weight.detach().numpy().T, lin.bias.detach().numpy())
-                       for lin, _norm, _act in net.encoder.trunk.plan]
+                       for lin in net.encoder.trunk.linears]
         self.relu = net.encoder.trunk.activation == "relu"
         self.advantage = (net.advantage.weight.detach().numpy().T, net.advantage.bias.detach().numpy())
         self.value = None if net.value is None else (
@@ -144,26 +144,15 @@ class NumpyQ:
                 and trunk.activation in cls.ACTIVATIONS and not net.noisy_layers)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        outs = self.layer_outputs(obs)
-        x = outs[-2]
-        out = outs[-1].reshape(len(x), self.net.n_heads, -1)
+        x = np.asarray(obs, dtype=np.float32)
+        for weight, bias in self.hidden:
+            x = x @ weight + bias
+            x = np.maximum(x, 0.0, out=x) if self.relu else np.tanh(x, out=x)
+        out = (x @ self.advantage[0] + self.advantage[1]).reshape(len(x), self.net.n_heads, -1)
         if self.value is None:
             return out
         value = (x @ self.value[0] + self.value[1])[..., None]
         return value + out - out.mean(axis=-1, keepdims=True)  # dueling aggregation
-
-    def layer_outputs(self, obs: np.ndarray) -> list[np.ndarray]:
-        """[x, h_1, ..., h_L, the advantage head's output [B, K * A]]: every layer's output,
-        which a hand-derived backward pass needs (algos/dqn_fast.py)."""
-        x = np.asarray(obs, dtype=np.float32)
-        outs = [x]
-        for weight, bias in self.hidden:
-            x = x @ weight
-            x += bias
-            x = np.maximum(x, 0.0, out=x) if self.relu else np.tanh(x, out=x)
-            outs.append(x)
-        outs.append(x @ self.advantage[0] + self.advantage[1])
-        return outs
 
 
 # ---- actor-critic ------------------------------------------------------------------------
