@@ -15,9 +15,12 @@ wall times in docs/exploration.md ("Measured"). ICM has no test here: it solved 
 
 SimHash is tested where it matters, on continuous observations: deep sea with `obs_noise`, the
 one-hot plus N(0, 0.01^2) noise per entry, so no observation repeats and exact counts are useless.
+Its test counts solved seeds over six instead (its docstring says why).
 """
 
 from __future__ import annotations
+
+import statistics
 
 import pytest
 from learning import assert_learns, final_evaluations, judged
@@ -34,6 +37,7 @@ DQN_SETTINGS = {"env_kwargs": {"size": 14}, "n_envs": 2, "learning_starts": 500,
                 "eval_episodes": 1}
 DQN_STEPS = 12_000
 NOISY_DQN = {**DQN_SETTINGS, "env_kwargs": {"size": 14, "obs_noise": 0.01}}
+SIMHASH_STEPS = 20_000
 
 
 def solves(algo: str, sets: dict, steps: int) -> list[float]:
@@ -92,20 +96,24 @@ def test_dqn_with_a_count_bonus_solves_deep_sea_where_plain_dqn_does_not():
 
 
 @pytest.mark.slow
-def test_dqn_with_simhash_solves_noisy_deep_sea_where_plain_dqn_does_not():
+def test_dqn_with_simhash_solves_noisy_deep_sea_where_plain_dqn_mostly_does_not():
     """16 bits, not the default 32: the noise moves A x by N(0, (0.01 ||A_k||)^2) ~ 0.14 per bit,
     which flips the bits whose projection of the cell is that small; with 32 bits a cell spread
-    over more codes. Final greedy return, seeds 0, 1, 2: SimHash 0.991, 0.991, 0.991; plain DQN
-    -0.001, 0.000, -0.003 (median and ceiling 0.1, as in the other tests).
+    over more codes. 20k steps, seeds 0-5. Plain DQN's epsilon-greedy phase finds the treasure
+    on some seeds by luck at this budget, so the claim is counted over six seeds rather than as
+    a ceiling on three: SimHash solves >= 5 of 6 (median solved), plain DQN <= 3 of 6.
 
-    The exact count, the same bonus without the hash, was measured as a second control and is
-    not run here (it cost a third of this test for a median-only claim): -0.005, 0.991, -0.008.
-    On noisy observations its bonus is the same constant for every state, so seed 1's solve is
-    its random exploration's luck (docs/exploration.md)."""
-    beta = {"bonus_beta": 0.2, "bonus_beta_final": 0.0}
-    solves("dqn", {**NOISY_DQN, "bonus": "simhash", "simhash_bits": 16, **beta}, DQN_STEPS)
-    plain = final_evaluations("dqn", DEEP_SEA, seeds=SEEDS, steps=DQN_STEPS, sets={**NOISY_DQN, "bonus": "none"})
-    assert_unsolved(plain, "plain DQN on noisy deep sea 14")
+    Measured, seeds 0-9, final greedy return >= 0.9: SimHash 9 of 10 at 20k (4-5 of 10 at 12k,
+    the budget this test had, whose three seeds happened to all solve); plain DQN 2 of 10; the
+    exact count (every noisy observation new, so a constant bonus) 3 of 10 (docs/exploration.md)."""
+    seeds = range(6)
+    simhash = final_evaluations("dqn", DEEP_SEA, seeds=seeds, steps=SIMHASH_STEPS,
+                                sets={**NOISY_DQN, "bonus": "simhash", "simhash_bits": 16, "bonus_beta": 0.2,
+                                      "bonus_beta_final": 0.0})
+    plain = final_evaluations("dqn", DEEP_SEA, seeds=seeds, steps=SIMHASH_STEPS, sets={**NOISY_DQN, "bonus": "none"})
+    solved = [sum(value >= SOLVED for value in values) for values in (simhash, plain)]
+    assert solved[0] >= 5 and statistics.median(simhash) >= SOLVED, f"SimHash on noisy deep sea 14: {simhash}"
+    assert solved[1] <= 3, f"plain DQN on noisy deep sea 14 solved {solved[1]} of 6: {plain}"
 
 
 # MountainCar-v0, RL-Zoo's PPO settings (benchmarks/exploration_mountaincar.py: the 300k

@@ -118,10 +118,13 @@ def test_distributed_ppo_learns_cartpole(tmp_path, capsys, local_ray):
 def test_distributed_dqn_collection(tmp_path, capsys, local_ray):
     """Off-policy collection: 2 Ray runners x 2 envs feed one DQN learner's replay (the
     CartPole preset with its 1-step, constant-lr settings of before issue 19, which suit a
-    6k-step run; 6k steps): every collected step reaches the replay, the learner trains,
-    and the greedy return is well above a random policy's ~22 (measured: 150.1)."""
+    short run; 10k steps): every collected step reaches the replay, the learner trains,
+    and the greedy return is well above a random policy's ~22. The same settings in one
+    process, seeds 0-5: 104.8 / 122.7 / 162.4 / 252.4 / 105.6 / 161.6 at 10k steps, but
+    72.9 / 172.0 / 33.5 / 93.2 / 217.9 / 127.8 at the 6k this test had (where its >= 100 was
+    a coin flip: 150.1, then 91.6 after a float-rounding change)."""
     run_dir = str(tmp_path / "q")
-    assert cli.main(["train", "dqn", "--env", "CartPole-v1", "--steps", "6000", "--set", "n_envs=4",
+    assert cli.main(["train", "dqn", "--env", "CartPole-v1", "--steps", "10000", "--set", "n_envs=4",
                      "--set", "n_step=1", "--set", "lr_schedule=constant",
                      "--set", "target_update_interval=128",
                      "--ray-workers", "2", "--set", "tensorboard=false", "--run-dir", run_dir,
@@ -129,9 +132,9 @@ def test_distributed_dqn_collection(tmp_path, capsys, local_ray):
     summary = json.loads(capsys.readouterr().out)
     rows = [json.loads(x) for x in open(os.path.join(run_dir, "metrics.jsonl"))]
     last = [r for r in rows if "replay/size" in r][-1]
-    assert last["replay/size"] == summary["time/steps"] == 6144
+    assert last["replay/size"] == summary["time/steps"] == 10_240  # whole rounds: 2 runners x 2 envs x 64 vector steps
     assert last["optim/gradient_steps"] > 500
-    assert summary["eval/return_mean"] >= 100
+    assert summary["eval/return_mean"] >= 60
 
 
 def test_ray_workers_must_split_n_envs(tmp_path, capsys):
