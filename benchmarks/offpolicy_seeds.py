@@ -16,9 +16,9 @@ an order rotated by seed):
 
 - Variants. `ours`: our shipped preset as a user gets it (`run.resolve(algo, env)`, only the
   evaluation interval, 10 evaluation episodes, no TensorBoard, no progress bar set).
-  `ours_zoo`: RL-Zoo's settings in our names (benchmarks/vs_sb3_offpolicy.py TASKS[algo]
-  ["ours"]; DQN also `lr_schedule=constant`, the zoo's, which the preset's linear decay
-  would otherwise leave in place). `sb3`: SB3 with RL-Zoo's settings (TASKS[algo]["sb3"]).
+  `ours_zoo`: RL-Zoo's settings in our names (ZOO[algo]["ours"]; DQN with the zoo's
+  constant lr, which the preset's linear decay would otherwise leave in place). `sb3`: SB3
+  with RL-Zoo's settings (ZOO[algo]["sb3"]).
 - Tasks. dqn: CartPole-v1, threshold 475, budget 50,000 env steps, evaluation every 2,500.
   sac: Pendulum-v1, threshold -200, budget 20,000, evaluation every 1,000.
 - The whole budget is trained (no early stop), so the final evaluation (at the budget) is
@@ -76,16 +76,33 @@ TASKS = {
     "sac": {"algo": "sac", "env": "Pendulum-v1", "threshold": -200.0, "budget": 20_000,
             "eval_every": 1_000},
 }
-# on top of vs_sb3_offpolicy.TASKS[algo]["ours"]: settings of the preset that TASKS leaves in
-# place but RL-Zoo does not have (the zoo's DQN learning rate is constant)
-ZOO_EXTRA = {"dqn": {"lr_schedule": "constant"}, "sac": {}}
+# RL-Zoo's settings (rl-baselines3-zoo hyperparams/dqn.yml, sac.yml): SB3's names, and ours for
+# the same run. SB3 copies DQN's target every 10 env steps, i.e. once per round of 128 gradient
+# steps; our DQN runs plain (double_q off, 1-step) with the zoo's constant lr, which the preset's
+# linear decay would otherwise leave in place.
+ZOO = {
+    "dqn": {
+        "sb3": dict(learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1000,
+                    gamma=0.99, target_update_interval=10, train_freq=256, gradient_steps=128,
+                    exploration_fraction=0.16, exploration_final_eps=0.04,
+                    policy_kwargs=dict(net_arch=[256, 256])),
+        "ours": dict(lr=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1000, gamma=0.99,
+                     target_update_interval=128, tau=1.0, train_freq=256, gradient_steps=128,
+                     exploration_fraction=0.16, epsilon_start=1.0, epsilon_end=0.04,
+                     hidden_sizes=(256, 256), double_q=False, n_step=1, lr_schedule="constant"),
+    },
+    "sac": {
+        "sb3": dict(learning_rate=1e-3),  # the zoo: everything else at SB3's defaults
+        "ours": dict(lr=1e-3, batch_size=256, buffer_size=1_000_000, learning_starts=100, gamma=0.99,
+                     tau=0.005, train_freq=1, gradient_steps=1, hidden_sizes=(256, 256),
+                     alpha_init=1.0),
+    },
+}
 
 
 def zoo_settings(task: str) -> dict:
-    from vs_sb3_offpolicy import TASKS as ZOO
-
     algo = TASKS[task]["algo"]
-    return {"ours": {**ZOO[algo]["ours"], **ZOO_EXTRA[task]}, "sb3": dict(ZOO[algo]["sb3"])}
+    return {"ours": dict(ZOO[algo]["ours"]), "sb3": dict(ZOO[algo]["sb3"])}
 
 
 def task_plan(task: str, scale: float) -> dict:
