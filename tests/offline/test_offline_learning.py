@@ -103,3 +103,36 @@ def test_cql_pushes_q_down_on_actions_the_data_does_not_take(datasets):
             f"cql seed {seed}: Q(data) - Q(uniform) {conservative:.3f} with cql_alpha=5, {naive:.3f} with 0"
         )
         assert conservative > naive + 0.5, (seed, conservative, naive)
+
+
+@pytest.mark.slow
+def test_iql_fine_tuned_online_from_its_offline_run_ends_near_the_expert(datasets, tmp_path):
+    """Offline-to-online: the IQL runs of the test above (4,000 steps on mixed, seeds 0-2),
+    then `init_from` each for 5,000 online env steps with the same settings (no dataset: the
+    same agent keeps the off-policy replay rhythm, its replay seeded with the dataset).
+    Measured: -820.5 / -157.0 / -294.1 offline (the test above), -145.7 / -156.2 / -133.0 after
+    fine-tuning (65-85 s for all six runs). The claim: after fine-tuning the median is at SAC's
+    level (>= -250), no seed is below -400, and the median is at least 50 above the offline
+    runs' own."""
+    import statistics
+
+    from learning import judged
+
+    from rlplaybook.experiment import run
+
+    sets = {**SMALL, "lr": 1e-3}
+    offline_finals, finals = [], []
+    for seed in (0, 1, 2):
+        offline = run.resolve("iql", PENDULUM, sets={**sets, "dataset": MIXED},
+                              flags={"seed": seed, "total_steps": 4_000})
+        summary, _ = run.train(offline, str(tmp_path / f"offline{seed}"), console=False)
+        offline_finals.append(float(summary["eval/return_mean"]))
+        online = run.resolve("iql", PENDULUM, sets={**sets, "init_from": str(tmp_path / f"offline{seed}")},
+                             flags={"seed": seed, "total_steps": 5_000})
+        summary, _ = run.train(online, str(tmp_path / f"online{seed}"), console=False)
+        assert summary["time/steps"] >= 5_000 and "stop_reason" not in summary, summary
+        finals.append(float(summary["eval/return_mean"]))
+        print(f"iql seed {seed}: offline {offline_finals[-1]:.1f}, fine-tuned online {finals[-1]:.1f}")
+    failure = judged(finals, median=-250, floor=-400)
+    assert failure is None, f"IQL fine-tuned online, seeds 0-2: {failure}"
+    assert statistics.median(finals) >= statistics.median(offline_finals) + 50, (offline_finals, finals)
