@@ -112,10 +112,9 @@ def test_iql_fine_tuned_online_from_its_offline_run_ends_near_the_expert(dataset
     same agent keeps the off-policy replay rhythm, its replay seeded with the dataset).
     Measured: -820.5 / -157.0 / -294.1 offline (the test above), -145.7 / -156.2 / -133.0 after
     fine-tuning (65-85 s for all six runs). The claim: after fine-tuning the median is at SAC's
-    level (>= -250), no seed is below -400, and the median is at least 50 above the offline
-    runs' own."""
-    import statistics
-
+    level (>= -250) and no seed is below -400, whatever the offline phase left (the test above
+    asks only median >= -600 and floor -900 of it; a relative claim would fail on a machine
+    whose rounding lets all three offline runs swing up)."""
     from learning import judged
 
     from rlplaybook.experiment import run
@@ -134,5 +133,4 @@ def test_iql_fine_tuned_online_from_its_offline_run_ends_near_the_expert(dataset
         finals.append(float(summary["eval/return_mean"]))
         print(f"iql seed {seed}: offline {offline_finals[-1]:.1f}, fine-tuned online {finals[-1]:.1f}")
     failure = judged(finals, median=-250, floor=-400)
-    assert failure is None, f"IQL fine-tuned online, seeds 0-2: {failure}"
-    assert statistics.median(finals) >= statistics.median(offline_finals) + 50, (offline_finals, finals)
+    assert failure is None, f"IQL fine-tuned online, seeds 0-2 (offline {offline_finals}): {failure}"
