@@ -102,3 +102,18 @@ def assert_backends_agree(field: str, settings: dict, train, params_of, optimize
     same_shape = params_of(baseline).shape == params_of(slow).shape
     rtol, atol = tolerance["effect"]
     assert not same_shape or not torch.allclose(params_of(baseline), params_of(slow), rtol=rtol, atol=atol)
+
+
+def assert_acting_agrees(agent, obs: np.ndarray) -> None:
+    """The fast backend's numpy acting (what `agent.policy` uses while `fast_update` is set)
+    gives torch's actions: greedy, and exploring with the same torch and numpy draws."""
+    fast = agent.fast_update
+    assert fast is not None
+    for deterministic in (True, False):
+        actions = []
+        for agent.fast_update in (fast, None):
+            torch.manual_seed(5)
+            agent.rng = np.random.default_rng(5)
+            actions.append(agent.policy(obs, deterministic))
+        agent.fast_update = fast
+        np.testing.assert_allclose(actions[0], actions[1], rtol=1e-5, atol=1e-6)

@@ -137,3 +137,9 @@ def test_either_backend_takes_the_next_step_from_the_others_state():
         agent.gradient_steps += 1
         agent.learn(batch, record=False)
     torch.testing.assert_close(params_of(mixed), params_of(reference), rtol=1e-4, atol=1e-5)
+
+
+def test_numpy_acting_gives_torchs_actions():
+    env = gym.make("Pendulum-v1")
+    agent = SAC(SACConfig(**BASE), env.observation_space, env.action_space, 2, 0)
+    backend_parity.assert_acting_agrees(agent, np.stack([env.observation_space.sample() for _ in range(8)]))

@@ -8,6 +8,7 @@ import dataclasses
 
 import backend_parity
 import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 
@@ -75,3 +76,9 @@ def test_model_value_expansion_is_left_to_autograd():
     env = gym.make("Pendulum-v1")
     agent = TD3MVE(TD3MVE.Config(hidden_sizes=(16, 16)), env.observation_space, env.action_space, 1, 0)
     assert agent.fast_update is None and "changes the target" in fast_backend_unsupported(agent)
+
+
+def test_numpy_acting_gives_torchs_actions():
+    env = gym.make("Pendulum-v1")
+    agent = TD3(TD3Config(**BASE), env.observation_space, env.action_space, N_ENVS, 0)
+    backend_parity.assert_acting_agrees(agent, np.stack([env.observation_space.sample() for _ in range(8)]))

@@ -1,10 +1,11 @@
 """TD3's fast backend: `TD3.learn`'s gradient step (twin critics, the delayed actor) as numpy
 array operations with hand-derived backward passes, for MLP actors and critics (the reasons
-and the building blocks are SAC's: algos/sac_fast.py, nets/numpy_mlp.py). Per batch:
+and the building blocks are SAC's: algos/sac_fast.py, algos/numpy_step.py, nets/numpy_mlp.py).
+Per batch:
 
 1. a' = clip(mu_target(s') + clip(sigma~ eps, -c, c), -1, 1), eps from torch's generator as the
    autograd backend draws it; y = r + gamma (1 - terminated) min_j Q'_j(s', a'); the twin critics
-   regress on y (sac_fast.twin_critic_step).
+   regress on y (numpy_step.twin_critic_step).
 2. Every policy_delay steps: L_mu = -mean_i Q_1(s_i, mu(s_i)) through the critic just updated,
    mu = tanh(m), so dL/dm = -(1 / B) dQ_1/da (1 - mu^2), back through the actor, Adam.
 

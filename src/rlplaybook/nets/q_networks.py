@@ -21,6 +21,7 @@ from torch import nn
 from rlplaybook.nets.distributions import SquashedGaussian
 from rlplaybook.nets.encoders import featurizer, is_flat_float_box, make_encoder
 from rlplaybook.nets.mlp import MLP, activation_class
+from rlplaybook.nets.numpy_mlp import ACTIVATIONS, activate
 
 
 # ---- NoisyNets ---------------------------------------------------------------------------
@@ -125,13 +126,11 @@ class NumpyQ:
     a flat float Box observation, a plain MLP body (relu or tanh, no LayerNorm), no noise.
     """
 
-    ACTIVATIONS = ("relu", "tanh")
-
     def __init__(self, net: QNetwork) -> None:
         self.net = net
         self.hidden = [(lin.weight.detach().numpy().T, lin.bias.detach().numpy())
                        for lin in net.encoder.trunk.linears]
-        self.relu = net.encoder.trunk.activation == "relu"
+        self.activation = net.encoder.trunk.activation
         self.advantage = (net.advantage.weight.detach().numpy().T, net.advantage.bias.detach().numpy())
         self.value = None if net.value is None else (
             net.value.weight.detach().numpy().T, net.value.bias.detach().numpy())
@@ -141,13 +140,12 @@ class NumpyQ:
         trunk = net.encoder.trunk
         return (is_flat_float_box(obs_space) and net.encoder.features is None
                 and isinstance(trunk, MLP) and not trunk.layer_norm
-                and trunk.activation in cls.ACTIVATIONS and not net.noisy_layers)
+                and trunk.activation in ACTIVATIONS and not net.noisy_layers)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float32)
         for weight, bias in self.hidden:
-            x = x @ weight + bias
-            x = np.maximum(x, 0.0, out=x) if self.relu else np.tanh(x, out=x)
+            x = activate(x @ weight + bias, self.activation)
         out = (x @ self.advantage[0] + self.advantage[1]).reshape(len(x), self.net.n_heads, -1)
         if self.value is None:
             return out
