@@ -38,6 +38,8 @@ OUTSIDE_THE_STEP = {"log_every", "replay_in_checkpoint", "record_replay", "recor
 # hindsight relabelling needs a goal env's Dict observations, which the numpy networks do not take
 HER_FIELDS = {"her", "her_strategy", "her_k", "her_reward", "her_distance_threshold",
               "her_terminal_on_success"}
+# fields for image observations, whose encoders only autograd trains (the fast backends refuse images)
+IMAGE_FIELDS = {"augment_shift", "image_features"}
 
 
 def train(make_agent, env_id: str, n_envs: int, env_steps: int):
@@ -63,7 +65,7 @@ def check_every_field_is_classified(config_cls, implemented: set, unsupported: s
                                     module: str) -> None:
     fields = {f.name for f in dataclasses.fields(config_cls)}  # the shared off-policy fields included
     assert {"gamma", "n_step", "prioritized", selector} <= fields
-    groups = [implemented, unsupported, OUTSIDE_THE_STEP, HER_FIELDS, {selector}]
+    groups = [implemented, unsupported, OUTSIDE_THE_STEP, HER_FIELDS, IMAGE_FIELDS & fields, {selector}]
     assert sum(len(g) for g in groups) == len(set().union(*groups)), "each field is in one group"
     missing = fields - set().union(*groups)
     assert not missing, (f"{config_cls.__name__} fields {sorted(missing)} are not classified: give them "

@@ -180,4 +180,8 @@ def test_channel_axis_guess():
     assert channel_axis((4, 84, 84)) == 0
     assert channel_axis((84, 84, 3)) == -1
     assert channel_axis((7, 7, 3)) == -1
+    assert channel_axis((64, 64, 9)) == -1  # three stacked RGB frames
+    assert channel_axis((64, 64, 1)) == -1
+    assert channel_axis((9, 64, 64)) == 0
+    assert channel_axis((3, 7, 7)) == 0
     assert not is_image_space(spaces.Box(0, 1, (84, 84, 3), np.float32))

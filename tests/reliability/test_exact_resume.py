@@ -17,6 +17,11 @@ CASES = {
                                         "hidden_sizes=64,64"]),
     "sac": ("Pendulum-v1", 1_200, 150, ["learning_starts=150", "log_every=100", "batch_size=64",
                                         "buffer_size=5000", "hidden_sizes=64,64"]),
+    # pixel SAC: the encoder and its optimizer, and the random shifts drawn from the agent's rng
+    "sac-pixels": ("rlplaybook/PixelReach-v0", 400, 100, ["learning_starts=100", "log_every=50",
+                                                          "batch_size=16", "buffer_size=1000",
+                                                          "hidden_sizes=32,32", "image_features=16",
+                                                          "augment_shift=2", "env_kwargs={size: 16}"]),
     # gSDE's exploration matrix lives in the policy's extra state, drawn every 8 steps
     "ppo-sde": ("Pendulum-v1", 3_000, 400, ["use_sde=true", "sde_sample_freq=8", "n_steps=32",
                                             "n_epochs=2", "n_envs=4", "batch_size=64"]),

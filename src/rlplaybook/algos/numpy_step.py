@@ -60,6 +60,8 @@ def actor_critic_unsupported(agent, base: type, trunk: nn.Module, fields: frozen
     if type(agent).bootstrap is not base.bootstrap or type(agent).policy_step is not base.policy_step:
         return f"{agent.name} changes the target (autograd only)"
     actor, critic = agent.actor, agent.critic
+    if getattr(agent, "encoder", None) is not None:
+        return "image observations (the pixel encoder learns by autograd)"
     if actor.flatten.features is not None or critic.flatten.features is not None:
         return "observations are not a flat float Box"
     if not isinstance(trunk, MLP) or trunk.layer_norm or trunk.activation not in TORCH_ACTIVATIONS:

@@ -24,6 +24,8 @@ from rlplaybook.core.agent import AgentBase, Transition
 from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError, EnvError
 from rlplaybook.core.schedules import anneal
+from rlplaybook.envs.wrappers import is_image_space
+from rlplaybook.nets.augment import random_shift
 from rlplaybook.nets.flat import FlatAdam, FlatParameters, make_adam, polyak_update  # noqa: F401
 from rlplaybook.nets.policy import ObsConverter
 from rlplaybook.nets.q_networks import ObsFlattener
@@ -62,6 +64,9 @@ class OffPolicyConfig:
                                 "(offline RL's 'replay' datasets; docs/offline.md)")
     record_replay_id: str = param("", "its id, namespace/name-v0 (empty: "
                                   "rlplaybook-replay/ALGO-ENV-sSEED-v0)")
+    augment_shift: int = param(0, "image observations: shift each replayed frame by up to this many "
+                               "pixels, edges repeated, obs and next_obs independently (DrQ: 4 "
+                               "on 84x84; 0: off)", min=0, max=64)
 
     def __post_init__(self) -> None:
         if self.batch_size > self.buffer_size:
@@ -92,13 +97,17 @@ def refuse_multibinary(algo: str, action_space: spaces.Space) -> None:
                        f"MultiBinary actions are supported by {', '.join(MULTIBINARY_ALGOS)}")
 
 
-def check_continuous(algo: str, obs_space: spaces.Space, action_space: spaces.Space) -> None:
-    """Box actions with finite bounds; vector (or Dict of vector) observations."""
+def check_continuous(algo: str, obs_space: spaces.Space, action_space: spaces.Space,
+                     images: bool = False) -> None:
+    """Box actions with finite bounds; vector (or Dict of vector) observations, or uint8
+    images where the algorithm encodes them (`images`)."""
     refuse_multibinary(algo, action_space)
     if not isinstance(action_space, spaces.Box) or len(action_space.shape) != 1:
         raise EnvError(f"{algo} needs a 1-D Box action space, got {action_space}")
     if not (np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all()):
         raise EnvError(f"{algo} needs finite Box action bounds, got {action_space}")
+    if images and is_image_space(obs_space):
+        return
     try:
         ObsFlattener(obs_space)
     except (EnvError, ValueError):
@@ -172,6 +181,9 @@ class OffPolicyAgent(AgentBase):
         self.to_tensor = ObsConverter(obs_space)
         self._env_reward = None
         self.buffer = self.make_buffer(seed + 1, extras)
+        if config.augment_shift and not is_image_space(obs_space):
+            raise ConfigError(f"augment_shift={config.augment_shift} shifts image observations, but "
+                              f"the observation space is {obs_space} (allowed here: augment_shift=0)")
         self.steps = 0  # env steps observed, all envs together
         self.gradient_steps = 0
         self.pending_rounds = 0  # vector steps since the last training round
@@ -266,6 +278,9 @@ class OffPolicyAgent(AgentBase):
         skipped_before = self.nan_count
         for _ in range(c.gradient_steps):
             batch = self.buffer.sample(c.batch_size, beta)
+            if c.augment_shift:  # DrQ: a new random view of each replayed frame
+                batch = batch._replace(obs=random_shift(batch.obs, c.augment_shift, self.rng),
+                                       next_obs=random_shift(batch.next_obs, c.augment_shift, self.rng))
             self.gradient_steps += 1
             stats = self.learn(batch, record=log_now)
             if log_now:
@@ -285,9 +300,17 @@ class OffPolicyAgent(AgentBase):
         if isinstance(self.buffer, PrioritizedReplayBuffer):
             self.buffer.update_priorities(batch.slots, td_errors.detach().abs().numpy())
 
-    def step_optimizer(self, optimizer: FlatAdam, loss: torch.Tensor) -> None:
+    def step_optimizer(self, optimizer: FlatAdam, loss: torch.Tensor, *also: FlatAdam) -> None:
+        """Backprop `loss` and step `optimizer`, and `also` the optimizers of other modules the
+        same loss trains (SAC's pixel encoder)."""
+        for other in also:
+            other.zero_grad()
         if not optimizer.step_if_finite(loss, self.config.max_grad_norm):
             self.nan_count += 1  # a NaN/inf gradient: skipped and counted, not applied
+            return
+        for other in also:
+            if not other.step_grad_if_finite(self.config.max_grad_norm):
+                self.nan_count += 1
 
     def step_numpy_optimizer(self, optimizer: FlatAdam) -> None:
         """`step_optimizer` for a gradient the numpy backends wrote into the flat gradient."""

@@ -20,6 +20,12 @@ Q_C(s, a) of the discounted cost c_t from info["cost"], trained on
 becomes E[alpha log pi(a|s) - min_j Q_j(s, a) + lambda Q_C(s, a)], lambda from the constraint's
 multiplier (safe.lagrange). One critic, not twin: Q_C enters the loss with a plus sign, where
 the min of twins would be optimistic about the cost.
+
+Image observations (DrQ-style pixel SAC; Kostrikov, Yarats and Fergus 2021, Yarats et al. 2022):
+one pixel encoder f (nets/cnn.PixelEncoder) turns frames into feature vectors that actor and
+critics read. Only the critic loss trains f; the actor sees f(s) without its gradient, and the
+target f(s') is the online encoder's, without gradient. With `augment_shift` each replayed
+frame is randomly shifted first (nets/augment.py), obs and next_obs independently.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from gymnasium import spaces
 from torch import nn
 
 from rlplaybook.algos.off_policy import (
@@ -45,6 +52,8 @@ from rlplaybook.core.config import param
 from rlplaybook.core.errors import ConfigError
 from rlplaybook.core.spaces import UnitBox
 from rlplaybook.core.streams import check_learnable, missing_stream
+from rlplaybook.envs.wrappers import is_image_space
+from rlplaybook.nets.cnn import PixelEncoder
 from rlplaybook.nets.q_networks import SquashedGaussianActor, twin_q_with_target
 
 
@@ -59,6 +68,8 @@ class SACConfig(OffPolicyConfig):
     alpha_max: float = param(10.0, "upper clamp of alpha (against exploding noise)", min=0.0,
                              min_exclusive=True)
     cost_critic: bool = param(False, "SAC-Lagrangian: a cost Q critic, actor loss + lambda Q_C (cost_limit)")
+    image_features: int = param(50, "image observations: width of the pixel encoder's output, "
+                                "which actor and critics read (DrQ: 50)", min=1, max=4096)
     sac_backend: Literal["auto", "autograd", "fast"] = param(
         "auto", "gradient step: autograd, or fast (numpy with hand-derived backward passes, MLP "
         "actor and critics; docs/off_policy.md); auto: fast where it supports the config")
@@ -98,7 +109,7 @@ class SAC(OffPolicyAgent):
 
     @classmethod
     def check_spaces(cls, obs_space, action_space) -> None:
-        check_continuous("sac", obs_space, action_space)
+        check_continuous("sac", obs_space, action_space, images=True)
 
     def __init__(self, config: SACConfig, obs_space, action_space, n_envs: int, seed: int,
                  total_steps: int = 0) -> None:
@@ -108,8 +119,11 @@ class SAC(OffPolicyAgent):
         self.box = UnitBox(action_space)
         dim = action_space.shape[0]
         hidden, act = config.hidden_sizes, config.activation
-        self.actor = SquashedGaussianActor(obs_space, dim, hidden, act)
-        self.critic, self.critic_target = twin_q_with_target(obs_space, dim, hidden, act)
+        # image observations: actor and critics read the pixel encoder's features (see the top)
+        self.encoder = PixelEncoder(obs_space.shape, config.image_features) if is_image_space(obs_space) else None
+        net_space = obs_space if self.encoder is None else spaces.Box(-1.0, 1.0, (self.encoder.out_dim,))
+        self.actor = SquashedGaussianActor(net_space, dim, hidden, act)
+        self.critic, self.critic_target = twin_q_with_target(net_space, dim, hidden, act)
         self.temperature = Temperature(config.alpha_init)
         self.log_alpha = self.temperature.log_alpha
         self.log_alpha_range = (math.log(max(config.alpha_min, 1e-12)), math.log(config.alpha_max))
@@ -118,10 +132,15 @@ class SAC(OffPolicyAgent):
         self.critic_optimizer = make_adam(self.critic, lr=config.lr)
         self.alpha_optimizer = make_adam(self.temperature, lr=config.lr)
         self.critic_target_params = FlatParameters(self.critic_target)
+        self.encoder_optimizers: tuple = ()  # stepped by the critic loss with the critic's
+        if self.encoder is not None:
+            self.encoder_optimizer = make_adam(self.encoder, lr=config.lr)
+            self.encoder_optimizers = (self.encoder_optimizer,)
+            self.checkpointed = (*self.checkpointed, "encoder", "encoder_optimizer")
         self.multiplier: Any = None  # the constraint's LagrangeMultiplier (bind_cost_multiplier)
         self.cost_q = None
         if config.cost_critic:
-            self.cost_q, self.cost_q_target = twin_q_with_target(obs_space, dim, hidden, act, members=1)
+            self.cost_q, self.cost_q_target = twin_q_with_target(net_space, dim, hidden, act, members=1)
             self.cost_q_optimizer = make_adam(self.cost_q, lr=config.lr)
             self.cost_q_target_params = FlatParameters(self.cost_q_target)
             self.checkpointed = (*self.checkpointed, "cost_q", "cost_q_target", "cost_q_optimizer")
@@ -141,18 +160,22 @@ class SAC(OffPolicyAgent):
         return {"cost": tr.cost}
 
     # ---- acting ---------------------------------------------------------------------
+    def features(self, obs):
+        """What actor and critics read: the observation batch, or its pixel encoding."""
+        return obs if self.encoder is None else self.encoder(obs)
+
     @torch.no_grad()
     def policy(self, obs, deterministic: bool) -> np.ndarray:
         if self.fast_update is not None and self.fast_update.applies():  # numpy: a few us, not ~0.2 ms
             return self.box.to_env(self.fast_update.act(obs, deterministic))
-        dist = self.actor(self.to_tensor(obs))
+        dist = self.actor(self.features(self.to_tensor(obs)))
         unit = dist.mode() if deterministic else dist.sample()
         return self.box.to_env(unit.numpy())
 
     @torch.no_grad()
     def predict_values(self, obs) -> np.ndarray:
         """Q(s, pi(s)) with pi's mean action, the smaller of the twin critics."""
-        obs_t = self.to_tensor(obs)
+        obs_t = self.features(self.to_tensor(obs))
         return self.critic(obs_t, self.actor(obs_t).mode()).min(0).values.numpy()
 
     def stored_action(self, action: np.ndarray) -> np.ndarray:
@@ -189,34 +212,38 @@ class SAC(OffPolicyAgent):
         """Steps 1-3 by autograd; returns what the metrics are computed from."""
         c = self.config
         alpha = self.log_alpha.detach().exp()
+        obs = self.features(batch.obs)  # the encoder's gradient comes from the critic loss only
         with torch.no_grad():
-            next_value, next_action = self.bootstrap(batch.next_obs, alpha)
+            next_obs = self.features(batch.next_obs)
+            next_value, next_action = self.bootstrap(next_obs, alpha)
             target = batch.rewards + batch.discounts * next_value
-        q = self.critic(batch.obs, batch.actions)  # [2, B], both critics in one pass
+        q = self.critic(obs, batch.actions)  # [2, B], both critics in one pass
         td_error = q - target
         critic_losses = (batch.weights * td_error.pow(2)).mean(1)
-        self.step_optimizer(self.critic_optimizer, critic_losses.sum())
+        self.step_optimizer(self.critic_optimizer, critic_losses.sum(), *self.encoder_optimizers)
         self.set_priorities(batch, td_error.detach().mean(0))
+        if self.encoder is not None:
+            obs = obs.detach()
         extra = {}
         if self.cost_q is not None:  # y_C = c + gamma (1 - terminated) Q_C_target(s', a')
             with torch.no_grad():
                 cost_target = batch.extras["cost"] + batch.discounts * self.cost_q_target(
-                    batch.next_obs, next_action)[0]
-            q_c = self.cost_q(batch.obs, batch.actions)[0]
+                    next_obs, next_action)[0]
+            q_c = self.cost_q(obs, batch.actions)[0]
             cost_loss = (batch.weights * (q_c - cost_target).pow(2)).mean()
             self.step_optimizer(self.cost_q_optimizer, cost_loss)
             extra = {"sac/cost_critic_loss": cost_loss.detach(), "sac/cost_q_mean": q_c.detach().mean()}
 
-        dist = self.actor(batch.obs)
+        dist = self.actor(obs)
         action, log_prob = dist.rsample_with_log_prob()
         self.critic.requires_grad_(False)  # the actor loss only moves the actor
-        q_pi = self.critic(batch.obs, action).min(0).values
+        q_pi = self.critic(obs, action).min(0).values
         self.critic.requires_grad_(True)
         actor_loss = (alpha * log_prob - q_pi).mean()  # KL to exp(Q / alpha) (Haarnoja et al. 2018)
         if self.cost_q is not None:  # SAC-Lagrangian: + lambda Q_C(s, a)
             lam = 0.0 if self.multiplier is None else float(self.multiplier.value)
             self.cost_q.requires_grad_(False)
-            qc_pi = self.cost_q(batch.obs, action)[0]
+            qc_pi = self.cost_q(obs, action)[0]
             self.cost_q.requires_grad_(True)
             actor_loss = actor_loss + lam * qc_pi.mean()
         self.step_optimizer(self.actor_optimizer, actor_loss)

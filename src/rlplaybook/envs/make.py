@@ -43,6 +43,7 @@ OUR_ENVS = {
     "rlplaybook/Hazard-v0": ("rlplaybook.envs.hazard:HazardEnv", 50),
     "rlplaybook/PointHazard-v0": ("rlplaybook.envs.hazard:PointHazardEnv", 50),
     "rlplaybook/PixelReach-v0": ("rlplaybook.envs.pixel_reach:PixelReachEnv", 50),
+    "rlplaybook/PixelPendulum-v0": ("rlplaybook.envs.pixel_pendulum:PixelPendulumEnv", 200),
     "rlplaybook/CartPoleParam-v0": ("rlplaybook.envs.cartpole_param:CartPoleParamEnv", 500),
     "rlplaybook/PendulumParam-v0": ("rlplaybook.envs.pendulum_param:PendulumParamEnv", 200),
     "rlplaybook/FourRooms-v0": ("rlplaybook.envs.fourrooms:FourRoomsEnv", 1000),

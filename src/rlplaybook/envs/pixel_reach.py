@@ -24,6 +24,7 @@ import numpy as np
 from gymnasium import spaces
 
 from rlplaybook.core.errors import EnvError
+from rlplaybook.envs import raster
 
 SPAWN = 0.8  # starts and goals keep clear of the walls, where discs would be cut off
 
@@ -48,22 +49,14 @@ class PixelReachEnv(gym.Env):
         self.random_goal = bool(random_goal)
         self.observation_space = spaces.Box(0, 255, (self.size, self.size, 3), np.uint8)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        # pixel-centre coordinates in world units, and the disc radius in pixels
-        centres = (np.arange(self.size) + 0.5) * (2.0 / self.size) - 1.0
-        self._cols, self._rows = np.meshgrid(centres, centres[::-1])  # row 0 is the top (y = 1)
-        self._radius_px = disc_radius * self.size / 2.0
+        self.disc_radius = float(disc_radius)
         self.position = np.zeros(2)
         self.goal = np.zeros(2)
 
-    def _disc(self, centre: np.ndarray) -> np.ndarray:
-        """Anti-aliased disc: 1 inside, a one-pixel linear ramp at the rim, 0 outside."""
-        dist_px = np.hypot(self._cols - centre[0], self._rows - centre[1]) * (self.size / 2.0)
-        return np.clip(self._radius_px + 0.5 - dist_px, 0.0, 1.0)
-
     def render_frame(self, position: np.ndarray, goal: np.ndarray) -> np.ndarray:
         frame = np.zeros((self.size, self.size, 3), dtype=np.uint8)
-        frame[..., 0] = np.round(255.0 * self._disc(position))
-        frame[..., 1] = np.round(255.0 * self._disc(goal))
+        frame[..., 0] = np.round(255.0 * raster.disc(self.size, position, self.disc_radius))
+        frame[..., 1] = np.round(255.0 * raster.disc(self.size, goal, self.disc_radius))
         return frame
 
     def render(self) -> np.ndarray | None:

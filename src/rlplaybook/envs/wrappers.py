@@ -14,10 +14,14 @@ def is_image_space(space: gym.Space) -> bool:
     return isinstance(space, spaces.Box) and space.dtype == np.uint8 and len(space.shape) == 3
 
 
+MAX_CHANNELS_LAST = 16  # e.g. 4 stacked RGBA frames; more channels than that are read as [C,H,W]
+
+
 def channel_axis(shape: tuple[int, ...]) -> int:
-    """0 for [C,H,W], -1 for [H,W,C]; a last axis of 1, 3 or 4 with a larger first axis is
-    read as channels-last (84x84x3 frames, 7x7x3 MiniGrid views), anything else as [C,H,W]."""
-    return -1 if shape[-1] in (1, 3, 4) and shape[0] > 4 else 0
+    """0 for [C,H,W], -1 for [H,W,C]: a last axis of at most 16 that is shorter than the first
+    is read as channels (84x84x3 frames, 7x7x3 MiniGrid views, three stacked RGB frames
+    64x64x9), anything else as [C,H,W] (Atari's 4x84x84 stack)."""
+    return -1 if shape[-1] <= MAX_CHANNELS_LAST and shape[0] > shape[-1] else 0
 
 
 class FrameStack(gym.ObservationWrapper):

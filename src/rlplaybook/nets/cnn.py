@@ -50,3 +50,45 @@ class NatureCNN(nn.Module):
         if self.channels_last:
             x = x.permute(0, 3, 1, 2)
         return self.linear(self.convs(x))
+
+
+class PixelEncoder(nn.Module):
+    """uint8 image -> a `features_dim` vector for pixel actor-critics (DrQ: Kostrikov, Yarats
+    and Fergus 2021; Yarats et al. 2022): 3x3 convolutions of 32 channels, ReLU, then
+    Linear -> LayerNorm -> tanh, so the critic's input is bounded whatever the pixels.
+
+    DrQ's stack on 84x84 frames is one stride-2 layer and three stride-1 layers (35x35 maps
+    out); on a CPU that costs ~20M multiply-adds per 64x64 frame, so here every layer is
+    stride 2 while the map is wider than 20 pixels, then one stride-1 layer: 64x64 and 32x32
+    frames both end at 13x13 maps, about 4M and 2M multiply-adds per frame.
+    """
+
+    def __init__(self, obs_shape: tuple[int, ...], features_dim: int = 50, channels: int = 32):
+        super().__init__()
+        self.channels_last = channel_axis(tuple(obs_shape)) == -1
+        if self.channels_last:
+            height, width, in_ch = obs_shape
+        else:
+            in_ch, height, width = obs_shape
+        layers: list[nn.Module] = []
+        side = min(height, width)
+        while side > 20:
+            layers += [orthogonal_init(nn.Conv2d(in_ch, channels, 3, 2), HIDDEN_GAIN), nn.ReLU()]
+            in_ch, side = channels, (side - 3) // 2 + 1
+        if side >= 3:
+            layers += [orthogonal_init(nn.Conv2d(in_ch, channels, 3, 1), HIDDEN_GAIN), nn.ReLU()]
+        layers.append(nn.Flatten())
+        self.convs = nn.Sequential(*layers)
+        with torch.no_grad():
+            shape = (1, height, width, obs_shape[-1]) if self.channels_last else (1, *obs_shape)
+            n_flat = self.convs(self._scaled(torch.zeros(shape, dtype=torch.uint8))).shape[1]
+        self.projection = nn.Sequential(nn.Linear(n_flat, features_dim), nn.LayerNorm(features_dim),
+                                        nn.Tanh())
+        self.out_dim = features_dim
+
+    def _scaled(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs.float() * (1.0 / 255.0)
+        return x.permute(0, 3, 1, 2) if self.channels_last else x
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.projection(self.convs(self._scaled(obs)))

@@ -72,6 +72,11 @@ class FlatAdam:
         optim/nan_count)."""
         self.zero_grad()
         loss.backward()
+        return self.step_grad_if_finite(max_grad_norm)
+
+    def step_grad_if_finite(self, max_grad_norm: float = 0.0) -> bool:
+        """`step_if_finite` on the gradient already accumulated (a loss that another
+        optimizer's `step_if_finite` backpropagated)."""
         if not bool(torch.isfinite(torch.linalg.vector_norm(self.flat.grad))):
             return False
         if max_grad_norm > 0:

@@ -1,0 +1,101 @@
+"""Dreamer against the model-free pixel baselines on our two pixel tasks (issue 15, item 4):
+the same frames, each method's shipped preset, greedy evaluation on the evaluator's fixed
+seeds throughout the run.
+
+    .venv/bin/python benchmarks/pixel_baselines.py                          # everything, seeds 0-2
+    .venv/bin/python benchmarks/pixel_baselines.py --tasks pendulum --methods sac --seeds 0
+    .venv/bin/python benchmarks/pixel_baselines.py --table
+
+Methods: `dreamer` (world model + imagined actor-critic), `sac` (DrQ-style pixel SAC: the
+critic-trained encoder and random shifts), `ppo` (the shared Nature CNN, one trunk for actor
+and critic). The model-free learners see 3 stacked frames on PixelPendulum (one frame shows
+no speed); Dreamer sees one frame and filters. Each run trains to the end of its budget (no
+early stop) with one torch thread; "first >= goal" is the first evaluation whose mean return
+reaches the task's goal. Results go to benchmarks/results/pixel_baselines.json, one record
+per (task, method, seed), written as each run ends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results_store import ResultsFile, eval_curve, train_to_end  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results" / "pixel_baselines.json"
+# env id, the return that counts as solved, and per method its budget (None: the preset's)
+TASKS = {
+    "reach": {"env": "rlplaybook/PixelReach-v0", "goal": -10.0,
+              "steps": {"dreamer": None, "sac": None, "ppo": 100_000}},
+    "pendulum": {"env": "rlplaybook/PixelPendulum-v0", "goal": -400.0,
+                 "steps": {"dreamer": None, "sac": None, "ppo": None}},
+}
+METHODS = ("dreamer", "sac", "ppo")
+
+
+def run_one(task: str, method: str, seed: int) -> dict:
+    spec = TASKS[task]
+    flags = {"seed": seed}
+    if spec["steps"][method] is not None:
+        flags["total_steps"] = spec["steps"][method]
+    sets = {"tensorboard": False, "progress": "off", "torch_threads": 1}
+    start = time.perf_counter()
+    done = train_to_end(method, spec["env"], sets, flags)
+    return {"task": task, "method": method, "seed": seed, "steps": done.total_steps,
+            "final": round(done.summary["eval/return_mean"], 2), "curve": eval_curve(done.rows),
+            "wall_s": round(time.perf_counter() - start, 1)}
+
+
+STORE = ResultsFile(RESULTS, lambda r: (r["task"], METHODS.index(r["method"]), r["seed"]))
+
+
+def first_at_goal(record: dict, goal: float) -> int | None:
+    return next((int(step) for step, value in record["curve"] if value >= goal), None)
+
+
+def table(results: list[dict]) -> str:
+    lines = ["| task | method | budget | final return per seed | median | first evaluation >= goal, per seed "
+             "(env steps) | median | wall s per run (median) |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for task, spec in TASKS.items():
+        for method in METHODS:
+            rows = sorted((r for r in results if r["task"] == task and r["method"] == method),
+                          key=lambda r: r["seed"])
+            if not rows:
+                continue
+            firsts = [first_at_goal(r, spec["goal"]) for r in rows]
+            # a seed that never reaches the goal counts as beyond the budget
+            median_first = statistics.median([f if f is not None else float("inf") for f in firsts])
+            shown_median = f"{median_first:,.0f}" if median_first != float("inf") else "never"
+            lines.append(
+                f"| {task} (goal {spec['goal']:g}) | {method} | {rows[0]['steps']:,} | "
+                f"{' / '.join(f'{r['final']:g}' for r in rows)} | {statistics.median(r['final'] for r in rows):g} | "
+                f"{' / '.join(f'{f:,}' if f is not None else 'never' for f in firsts)} | {shown_median} | "
+                f"{statistics.median(r['wall_s'] for r in rows):g} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--tasks", nargs="*", choices=list(TASKS), default=list(TASKS))
+    parser.add_argument("--methods", nargs="*", choices=METHODS, default=list(METHODS))
+    parser.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
+    parser.add_argument("--table", action="store_true")
+    args = parser.parse_args()
+    results = STORE.load()
+    if not args.table:
+        for task in args.tasks:
+            for method in args.methods:
+                for seed in args.seeds:
+                    r = run_one(task, method, seed)
+                    results = STORE.upsert([r])
+                    print(f"{task} {method} seed {seed}: final {r['final']}, first >= goal "
+                          f"{first_at_goal(r, TASKS[task]['goal'])}, {r['wall_s']} s", file=sys.stderr, flush=True)
+    print(table(results))
+
+
+if __name__ == "__main__":
+    main()
