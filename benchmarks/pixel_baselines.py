@@ -70,10 +70,11 @@ def table(results: list[dict]) -> str:
             # a seed that never reaches the goal counts as beyond the budget
             median_first = statistics.median([f if f is not None else float("inf") for f in firsts])
             shown_median = f"{median_first:,.0f}" if median_first != float("inf") else "never"
+            finals = " / ".join(f"{r['final']:g}" for r in rows)
+            shown_firsts = " / ".join(f"{f:,}" if f is not None else "never" for f in firsts)
             lines.append(
-                f"| {task} (goal {spec['goal']:g}) | {method} | {rows[0]['steps']:,} | "
-                f"{' / '.join(f'{r['final']:g}' for r in rows)} | {statistics.median(r['final'] for r in rows):g} | "
-                f"{' / '.join(f'{f:,}' if f is not None else 'never' for f in firsts)} | {shown_median} | "
+                f"| {task} (goal {spec['goal']:g}) | {method} | {rows[0]['steps']:,} | {finals} | "
+                f"{statistics.median(r['final'] for r in rows):g} | {shown_firsts} | {shown_median} | "
                 f"{statistics.median(r['wall_s'] for r in rows):g} |")
     return "\n".join(lines)
 
