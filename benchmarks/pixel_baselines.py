@@ -10,7 +10,8 @@ Methods: `dreamer` (world model + imagined actor-critic), `sac` (DrQ-style pixel
 critic-trained encoder and random shifts), `ppo` (the shared Nature CNN, one trunk for actor
 and critic). The model-free learners see 3 stacked frames on PixelPendulum (one frame shows
 no speed); Dreamer sees one frame and filters. Each run trains to the end of its budget (no
-early stop) with one torch thread; "first >= goal" is the first evaluation whose mean return
+early stop) with one torch thread, evaluated every 500 (PixelReach) or 1,000 (PixelPendulum)
+env steps, PPO every 5,000 / 10,000; "first >= goal" is the first evaluation whose mean return
 reaches the task's goal. Results go to benchmarks/results/pixel_baselines.json, one record
 per (task, method, seed), written as each run ends.
 """
@@ -27,12 +28,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_store import ResultsFile, eval_curve, train_to_end  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "pixel_baselines.json"
-# env id, the return that counts as solved, and per method its budget (None: the preset's)
+# env id, the return that counts as solved (three quarters of the way from the random policy
+# to the oracle: PixelReach -35 -> -1.5, Pendulum about -1,200 -> -150), and per method its
+# budget (None: the preset's) and evaluation cadence in env steps (PPO's runs are ~30x longer)
 TASKS = {
     "reach": {"env": "rlplaybook/PixelReach-v0", "goal": -10.0,
-              "steps": {"dreamer": None, "sac": None, "ppo": 100_000}},
+              "steps": {"dreamer": None, "sac": None, "ppo": 100_000},
+              "eval_every": {"dreamer": 500, "sac": 500, "ppo": 5_000}, "eval_episodes": 20},
     "pendulum": {"env": "rlplaybook/PixelPendulum-v0", "goal": -400.0,
-                 "steps": {"dreamer": None, "sac": None, "ppo": None}},
+                 "steps": {"dreamer": None, "sac": None, "ppo": None},
+                 "eval_every": {"dreamer": 1_000, "sac": 1_000, "ppo": 10_000}, "eval_episodes": 10},
 }
 METHODS = ("dreamer", "sac", "ppo")
 
@@ -42,7 +47,8 @@ def run_one(task: str, method: str, seed: int) -> dict:
     flags = {"seed": seed}
     if spec["steps"][method] is not None:
         flags["total_steps"] = spec["steps"][method]
-    sets = {"tensorboard": False, "progress": "off", "torch_threads": 1}
+    sets = {"tensorboard": False, "progress": "off", "torch_threads": 1,
+            "eval_every": spec["eval_every"][method], "eval_episodes": spec["eval_episodes"]}
     start = time.perf_counter()
     done = train_to_end(method, spec["env"], sets, flags)
     return {"task": task, "method": method, "seed": seed, "steps": done.total_steps,

@@ -120,11 +120,15 @@ def test_unsupported_action_spaces_are_named(algo, env, space_name, tmp_path):
     assert not os.path.exists(tmp_path / "run")  # nothing half-written
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3"])
-def test_image_observations_are_refused_by_the_actor_critics(algo):
+def test_image_observations_are_refused_by_td3_and_in_a_dict_by_sac():
     image = spaces.Box(0, 255, (3, 64, 64), np.uint8)
+    actions = spaces.Box(-1, 1, (2,), np.float32)
     with pytest.raises(EnvError, match="vector observations.*Box\\(0, 255, \\(3, 64, 64\\)"):
-        get_algorithm(algo).check_spaces(image, spaces.Box(-1, 1, (2,), np.float32))
+        get_algorithm("td3").check_spaces(image, actions)
+    get_algorithm("sac").check_spaces(image, actions)  # pixel SAC (tests/algos/test_sac_pixels.py)
+    mixed = spaces.Dict({"camera": image, "joints": spaces.Box(-1, 1, (3,), np.float32)})
+    with pytest.raises(EnvError, match="sac takes vector observations.*got Dict"):
+        get_algorithm("sac").check_spaces(mixed, actions)
 
 
 def test_unsupported_observation_space_is_named():
