@@ -99,7 +99,7 @@ def test_bad_mve_configs_are_refused_by_name(algo, sets, match):
 def test_discrete_actions_and_image_observations_are_refused(cls):
     with pytest.raises(EnvError, match="Box action space"):
         cls.check_spaces(BOX3, spaces.Discrete(3))
-    with pytest.raises(EnvError, match="vector observations"):
+    with pytest.raises(EnvError, match="vector observations|models flat vector states"):  # SAC takes images
         cls.check_spaces(spaces.Box(0, 255, (8, 8, 3), np.uint8), BOX1)
     with pytest.raises(EnvError, match="1-D Box observation space"):
         cls.check_spaces(spaces.Dict({"x": BOX3}), BOX1)
