@@ -13,7 +13,7 @@ no speed); Dreamer sees one frame and filters. Each run trains to the end of its
 early stop) with one torch thread, evaluated every 500 (PixelReach) or 1,000 (PixelPendulum)
 env steps, PPO every 5,000 / 10,000; "first >= goal" is the first evaluation whose mean return
 reaches the task's goal. Results go to benchmarks/results/pixel_baselines.json, one record
-per (task, method, seed), written as each run ends.
+per (task, method, seed), written as each run ends; the curves to docs/img/pixel_baselines.png.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from results_store import ResultsFile, eval_curve, train_to_end  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "pixel_baselines.json"
+FIGURE = Path(__file__).resolve().parent.parent / "docs" / "img" / "pixel_baselines.png"
 # env id, the return that counts as solved (three quarters of the way from the random policy
 # to the oracle: PixelReach -35 -> -1.5, Pendulum about -1,200 -> -150), and per method its
 # budget (None: the preset's) and evaluation cadence in env steps (PPO's runs are ~30x longer)
@@ -85,12 +86,46 @@ def table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def plot(results: list[dict]) -> None:
+    """Each method's evaluation curves per task (thin: seeds, thick: their median), env steps on
+    a log axis since PPO's budget is ~30x the others'."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(TASKS), figsize=(11, 4))
+    colours = {"dreamer": "tab:purple", "sac": "tab:blue", "ppo": "tab:orange"}
+    for ax, (task, spec) in zip(axes, TASKS.items()):
+        for method in METHODS:
+            rows = [r for r in results if r["task"] == task and r["method"] == method]
+            for r in rows:
+                steps, values = zip(*r["curve"])
+                ax.plot(steps, values, color=colours[method], alpha=0.3, linewidth=0.8)
+            if rows:
+                shortest = min(len(r["curve"]) for r in rows)
+                steps = [step for step, _ in rows[0]["curve"][:shortest]]
+                median = [statistics.median(r["curve"][i][1] for r in rows) for i in range(shortest)]
+                ax.plot(steps, median, color=colours[method], linewidth=2,
+                        label=f"{method} ({len(rows)} seed{'s' if len(rows) > 1 else ''})")
+        ax.axhline(spec["goal"], color="grey", linestyle="--", linewidth=0.8, label=f"goal {spec['goal']:g}")
+        ax.set_xscale("log")
+        ax.set_title(spec["env"])
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("greedy evaluation return")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    FIGURE.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(FIGURE, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tasks", nargs="*", choices=list(TASKS), default=list(TASKS))
     parser.add_argument("--methods", nargs="*", choices=METHODS, default=list(METHODS))
     parser.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
-    parser.add_argument("--table", action="store_true")
+    parser.add_argument("--table", action="store_true", help="print the table (and draw the figure) only")
     args = parser.parse_args()
     results = STORE.load()
     if not args.table:
@@ -102,6 +137,7 @@ def main() -> None:
                     print(f"{task} {method} seed {seed}: final {r['final']}, first >= goal "
                           f"{first_at_goal(r, TASKS[task]['goal'])}, {r['wall_s']} s", file=sys.stderr, flush=True)
     print(table(results))
+    plot(results)
 
 
 if __name__ == "__main__":
