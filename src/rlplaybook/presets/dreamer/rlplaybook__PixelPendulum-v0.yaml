@@ -1,6 +1,9 @@
 # The PixelReach preset's CPU-sized Dreamer on the 64x64 grey swing-up (docs/dreamer.md), with
 # gamma 0.99 (a swing-up pays off tens of steps after the pumping that earns it) and 1,000
 # random steps (5 episodes) before learning; one frame per step, the RSSM infers the speed.
+# Seeds 0-2 end at -718 / -785 / -321 after 10k steps, where pixel SAC swings up by 3k: this
+# CPU-sized model is not a strong swing-up learner yet (docs/dreamer.md, "Against model-free
+# pixel baselines").
 total_steps: 10000
 learning_starts: 1000
 pretrain_steps: 100

@@ -1,6 +1,7 @@
 # PPO from 64x64 grey frames through the shared Nature CNN: 3 stacked frames, the state
 # preset's short horizon (gamma 0.9) and no entropy bonus, 8 envs x 512 steps, 4 epochs of
 # 256 (10 epochs of 64, the state preset's, cost ~6x the CNN updates per rollout on a CPU).
+# Seeds 0-2 cross -400 at 100k-120k env steps and end at -156 / -188 / -161 (docs/dreamer.md).
 n_envs: 8
 total_steps: 200000
 frame_stack: 3

@@ -1,6 +1,7 @@
 # PPO from 32x32 frames through the shared CNN (one trunk for actor and critic, as SB3's
 # CnnPolicy): 8 envs x 128 steps, 4 epochs of 256, no entropy bonus (the reward is dense).
-# It first reaches -10 near 80k env steps (docs/dreamer.md "Model-free rivals").
+# Seeds 0-2 end at -14.8 / -4.8 / -4.9 after 100k env steps (docs/dreamer.md, "Against model-free
+# pixel baselines").
 n_envs: 8
 total_steps: 100000
 n_steps: 128
