@@ -65,8 +65,9 @@ def first_at_goal(record: dict, goal: float) -> int | None:
 
 
 def table(results: list[dict]) -> str:
-    lines = ["| task | method | budget | final return per seed | median | first evaluation >= goal, per seed "
-             "(env steps) | median | wall s per run (median) |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| task | method | budget | final return per seed | median | first evaluation >= goal, per "
+             "seed (env steps) | median | wall s per run (median) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for task, spec in TASKS.items():
         for method in METHODS:
             rows = sorted((r for r in results if r["task"] == task and r["method"] == method),
@@ -135,7 +136,8 @@ def main() -> None:
                     r = run_one(task, method, seed)
                     results = STORE.upsert([r])
                     print(f"{task} {method} seed {seed}: final {r['final']}, first >= goal "
-                          f"{first_at_goal(r, TASKS[task]['goal'])}, {r['wall_s']} s", file=sys.stderr, flush=True)
+                          f"{first_at_goal(r, TASKS[task]['goal'])}, {r['wall_s']} s",
+                          file=sys.stderr, flush=True)
     print(table(results))
     plot(results)
 

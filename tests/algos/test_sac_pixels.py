@@ -109,7 +109,7 @@ def test_refusals_name_the_value_and_what_is_allowed(tmp_path):
         validate(apply_overrides(SACConfig(), {"augment_shift": 65}))
 
 
-def test_cli_trains_pixel_sac_on_frames_and_reloads_it(tmp_path):
+def test_cli_trains_pixel_sac_on_frames_and_its_reloaded_policy_reads_them(tmp_path):
     spec = run.resolve("sac", "rlplaybook/PixelReach-v0", sets={
         **SMALL, "augment_shift": 1, "env_kwargs": {"size": 16}, "tensorboard": False, "progress": "off",
         "eval_episodes": 2, "alerts": False}, flags={"seed": 0, "total_steps": 60})
@@ -118,8 +118,11 @@ def test_cli_trains_pixel_sac_on_frames_and_reloads_it(tmp_path):
     import rlplaybook
 
     policy = rlplaybook.load(str(tmp_path / "run"))
-    frame = np.zeros((16, 16, 3), np.uint8)
-    assert policy.predict(frame).shape == (2,)
+    frames = np.random.default_rng(0).integers(0, 256, size=(2, 16, 16, 3), dtype=np.uint8)
+    actions = policy.predict(frames)
+    assert actions.shape == (2, 2) and ACTIONS.contains(actions[0].astype(np.float32))
+    np.testing.assert_allclose(policy.predict(frames[1]), actions[1], rtol=1e-5, atol=1e-6)
+    assert not np.allclose(actions[0], actions[1])  # the reloaded encoder reads the pixels
 
 
 @pytest.mark.slow

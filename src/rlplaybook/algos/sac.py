@@ -120,7 +120,8 @@ class SAC(OffPolicyAgent):
         dim = action_space.shape[0]
         hidden, act = config.hidden_sizes, config.activation
         # image observations: actor and critics read the pixel encoder's features (see the top)
-        self.encoder = PixelEncoder(obs_space.shape, config.image_features) if is_image_space(obs_space) else None
+        pixels = is_image_space(obs_space)
+        self.encoder = PixelEncoder(obs_space.shape, config.image_features) if pixels else None
         net_space = obs_space if self.encoder is None else spaces.Box(-1.0, 1.0, (self.encoder.out_dim,))
         self.actor = SquashedGaussianActor(net_space, dim, hidden, act)
         self.critic, self.critic_target = twin_q_with_target(net_space, dim, hidden, act)

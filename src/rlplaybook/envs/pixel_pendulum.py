@@ -19,8 +19,8 @@ import numpy as np
 from gymnasium import spaces
 
 from rlplaybook.core.errors import EnvError
-from rlplaybook.envs.pendulum_param import PendulumParamEnv
 from rlplaybook.envs import raster
+from rlplaybook.envs.pendulum_param import PendulumParamEnv
 
 POLE_LENGTH = 0.8  # world units; the frame spans [-1, 1]^2
 

@@ -16,40 +16,52 @@ from rlplaybook.nets.mlp import HIDDEN_GAIN, orthogonal_init
 NATURE_MIN_SIDE = 36  # smallest side the 8/4, 4/2, 3/1 stack maps to at least 1x1
 
 
+def image_layout(obs_shape: tuple[int, ...]) -> tuple[bool, int, int, int]:
+    """(channels_last, channels, height, width) of an image observation shape."""
+    if channel_axis(tuple(obs_shape)) == -1:
+        height, width, channels = obs_shape
+        return True, channels, height, width
+    channels, height, width = obs_shape
+    return False, channels, height, width
+
+
+def conv_stack(channels: int, height: int, width: int,
+               convs: list[tuple[int, int, int]]) -> tuple[nn.Sequential, int]:
+    """(out_channels, kernel, stride) convolutions with ReLU, flattened; and the flat width."""
+    layers: list[nn.Module] = []
+    in_ch = channels
+    for out_ch, kernel, stride in convs:
+        layers += [orthogonal_init(nn.Conv2d(in_ch, out_ch, kernel, stride), HIDDEN_GAIN), nn.ReLU()]
+        in_ch = out_ch
+    stack = nn.Sequential(*layers, nn.Flatten())
+    with torch.no_grad():
+        return stack, stack(torch.zeros(1, channels, height, width)).shape[1]
+
+
+def scaled_nchw(obs: torch.Tensor, channels_last: bool) -> torch.Tensor:
+    """uint8 pixels -> float in [0, 1], [B, C, H, W]."""
+    x = obs.float() * (1.0 / 255.0)
+    return x.permute(0, 3, 1, 2) if channels_last else x
+
+
 class NatureCNN(nn.Module):
     """[B,C,H,W] or [B,H,W,C] uint8 -> [B, features_dim], pixels scaled by 1/255."""
 
     def __init__(self, obs_shape: tuple[int, ...], features_dim: int = 512):
         super().__init__()
-        self.channels_last = channel_axis(tuple(obs_shape)) == -1
-        if self.channels_last:
-            height, width, channels = obs_shape
-        else:
-            channels, height, width = obs_shape
+        self.channels_last, channels, height, width = image_layout(obs_shape)
         if min(height, width) >= NATURE_MIN_SIDE:
             convs = [(32, 8, 4), (64, 4, 2), (64, 3, 1)]
         else:
             convs = [(16, 3, 1), (32, 3, 1)] if min(height, width) >= 5 else [(32, 1, 1)]
-        layers: list[nn.Module] = []
-        in_ch = channels
-        for out_ch, kernel, stride in convs:
-            conv = nn.Conv2d(in_ch, out_ch, kernel, stride)
-            layers += [orthogonal_init(conv, HIDDEN_GAIN), nn.ReLU()]
-            in_ch = out_ch
-        layers.append(nn.Flatten())
-        self.convs = nn.Sequential(*layers)
-        with torch.no_grad():
-            n_flat = self.convs(torch.zeros(1, channels, height, width)).shape[1]
+        self.convs, n_flat = conv_stack(channels, height, width, convs)
         self.linear = nn.Sequential(
             orthogonal_init(nn.Linear(n_flat, features_dim), HIDDEN_GAIN), nn.ReLU()
         )
         self.out_dim = features_dim
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        x = obs.float() * (1.0 / 255.0)
-        if self.channels_last:
-            x = x.permute(0, 3, 1, 2)
-        return self.linear(self.convs(x))
+        return self.linear(self.convs(scaled_nchw(obs, self.channels_last)))
 
 
 class PixelEncoder(nn.Module):
@@ -65,30 +77,17 @@ class PixelEncoder(nn.Module):
 
     def __init__(self, obs_shape: tuple[int, ...], features_dim: int = 50, channels: int = 32):
         super().__init__()
-        self.channels_last = channel_axis(tuple(obs_shape)) == -1
-        if self.channels_last:
-            height, width, in_ch = obs_shape
-        else:
-            in_ch, height, width = obs_shape
-        layers: list[nn.Module] = []
-        side = min(height, width)
+        self.channels_last, in_ch, height, width = image_layout(obs_shape)
+        convs, side = [], min(height, width)
         while side > 20:
-            layers += [orthogonal_init(nn.Conv2d(in_ch, channels, 3, 2), HIDDEN_GAIN), nn.ReLU()]
-            in_ch, side = channels, (side - 3) // 2 + 1
+            convs.append((channels, 3, 2))
+            side = (side - 3) // 2 + 1
         if side >= 3:
-            layers += [orthogonal_init(nn.Conv2d(in_ch, channels, 3, 1), HIDDEN_GAIN), nn.ReLU()]
-        layers.append(nn.Flatten())
-        self.convs = nn.Sequential(*layers)
-        with torch.no_grad():
-            shape = (1, height, width, obs_shape[-1]) if self.channels_last else (1, *obs_shape)
-            n_flat = self.convs(self._scaled(torch.zeros(shape, dtype=torch.uint8))).shape[1]
+            convs.append((channels, 3, 1))
+        self.convs, n_flat = conv_stack(in_ch, height, width, convs)
         self.projection = nn.Sequential(nn.Linear(n_flat, features_dim), nn.LayerNorm(features_dim),
                                         nn.Tanh())
         self.out_dim = features_dim
 
-    def _scaled(self, obs: torch.Tensor) -> torch.Tensor:
-        x = obs.float() * (1.0 / 255.0)
-        return x.permute(0, 3, 1, 2) if self.channels_last else x
-
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.projection(self.convs(self._scaled(obs)))
+        return self.projection(self.convs(scaled_nchw(obs, self.channels_last)))
